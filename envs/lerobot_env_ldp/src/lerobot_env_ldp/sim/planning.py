@@ -1,0 +1,125 @@
+"""Global path: A* on an inflated occupancy grid, then line-of-sight string pulling.
+
+The grid covers the world at `resolution` (0.1 m: 160 x 160 cells), indexed [ix, iy] with
+cell centres ((ix + 0.5) * res, (iy + 0.5) * res). A cell is blocked when it lies within
+`inflation` of an obstacle surface, or within radius + inflation of a pedestrian.
+
+The search is pyastar2d (a maintained C++ A*, 8-connected). Its diagonal moves cost the same
+as straight ones, so among equally cheap paths it may zig-zag; string pulling (keep the
+farthest waypoint in line of sight, repeatedly) turns the cell path into the taut path in
+the inflated free space, which is also the shortest feasible path used for SPL. The
+original smoothed its A* path with a spline instead.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyastar2d
+
+from .world import World
+
+_LOS_SAMPLES = 48  # samples per line-of-sight test; lines are at most ~23 m (0.5 m spacing)
+
+
+class GlobalPlanner:
+    def __init__(self, world: World, resolution: float, inflation: float, ped_radius: float):
+        self.res = float(resolution)
+        self.n = int(round(world.size / self.res))
+        centres = (np.arange(self.n) + 0.5) * self.res
+        gx, gy = np.meshgrid(centres, centres, indexing="ij")
+        clearance = world.clearance(np.stack([gx, gy], axis=-1))
+        self.static_blocked = clearance < inflation
+        # Cells that are truly occupied (not just inflated): never carved free.
+        self.core_blocked = clearance < self.res
+        self.inflation = float(inflation)
+        r = ped_radius + inflation
+        k = int(np.ceil(r / self.res))
+        ox, oy = np.meshgrid(np.arange(-k, k + 1), np.arange(-k, k + 1), indexing="ij")
+        keep = np.hypot(ox, oy) * self.res <= r
+        self._ped_offsets = np.stack([ox[keep], oy[keep]], axis=1)
+        kc = int(np.ceil(inflation / self.res))
+        cx, cy = np.meshgrid(np.arange(-kc, kc + 1), np.arange(-kc, kc + 1), indexing="ij")
+        keep = np.hypot(cx, cy) * self.res <= inflation
+        self._carve_offsets = np.stack([cx[keep], cy[keep]], axis=1)
+        self.blocked = self.static_blocked
+
+    def cell(self, p: np.ndarray) -> tuple[int, int]:
+        i = np.clip((np.asarray(p) / self.res).astype(int), 0, self.n - 1)
+        return int(i[0]), int(i[1])
+
+    def update_pedestrians(self, ped_positions: np.ndarray) -> None:
+        """Blocked grid = static obstacles + inflated pedestrian discs."""
+        if len(ped_positions) == 0:
+            self.blocked = self.static_blocked
+            return
+        blocked = self.static_blocked.copy()
+        centres = (np.asarray(ped_positions) / self.res).astype(int)
+        cells = (centres[:, None, :] + self._ped_offsets[None]).reshape(-1, 2)
+        ok = (cells >= 0).all(axis=1) & (cells < self.n).all(axis=1)
+        blocked[cells[ok, 0], cells[ok, 1]] = True
+        self.blocked = blocked
+
+    def _carve(self, blocked: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """Free the inflated (not core) cells around p, so a robot standing close to an
+        obstacle can still plan out of the inflation zone."""
+        c = np.array(self.cell(p))
+        if not blocked[c[0], c[1]]:
+            return blocked
+        cells = c + self._carve_offsets
+        ok = (cells >= 0).all(axis=1) & (cells < self.n).all(axis=1)
+        cells = cells[ok]
+        blocked = blocked.copy()
+        free = ~self.core_blocked[cells[:, 0], cells[:, 1]]
+        blocked[cells[free, 0], cells[free, 1]] = False
+        return blocked
+
+    def plan(self, start: np.ndarray, goal: np.ndarray, blocked: np.ndarray | None = None):
+        """Taut path from start to goal as (m, 2) world points, or None if none exists."""
+        blocked = self.blocked if blocked is None else blocked
+        blocked = self._carve(self._carve(blocked, start), goal)
+        weights = np.where(blocked, np.inf, 1.0).astype(np.float32)
+        cells = pyastar2d.astar_path(weights, self.cell(start), self.cell(goal), allow_diagonal=True)
+        if cells is None:
+            return None
+        # Every 3rd cell (and the last) is enough for string pulling: 0.3 m apart.
+        cells = np.concatenate([cells[:-1:3], cells[-1:]])
+        points = (cells + 0.5) * self.res
+        points[0] = start
+        points[-1] = goal
+        return self._string_pull(points, blocked)
+
+    def _visible(self, a: np.ndarray, targets: np.ndarray, blocked: np.ndarray) -> np.ndarray:
+        t = np.linspace(0.0, 1.0, _LOS_SAMPLES)[None, :, None]
+        samples = a[None, None, :] + t * (targets[:, None, :] - a[None, None, :])
+        idx = np.clip((samples / self.res).astype(int), 0, self.n - 1)
+        return ~blocked[idx[..., 0], idx[..., 1]].any(axis=1)
+
+    def _string_pull(self, points: np.ndarray, blocked: np.ndarray) -> np.ndarray:
+        out = [points[0]]
+        i = 0
+        last = len(points) - 1
+        while i < last:
+            visible = self._visible(points[i], points[i + 1 :], blocked)
+            # Farthest visible waypoint; the next cell is always reachable.
+            j = i + 1 + (int(np.flatnonzero(visible)[-1]) if visible.any() else 0)
+            out.append(points[j])
+            i = j
+        return np.array(out)
+
+
+def path_length(points: np.ndarray | None) -> float:
+    if points is None or len(points) < 2:
+        return 0.0
+    return float(np.hypot(*np.diff(points, axis=0).T).sum())
+
+
+def resample(points: np.ndarray, n: int) -> np.ndarray:
+    """n points equally spaced by arc length along a polyline (first and last kept)."""
+    if len(points) == 1:
+        return np.repeat(points, n, axis=0)
+    seg = np.hypot(*np.diff(points, axis=0).T)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] <= 0:
+        return np.repeat(points[:1], n, axis=0)
+    q = np.linspace(0.0, s[-1], n)
+    return np.stack([np.interp(q, s, points[:, 0]), np.interp(q, s, points[:, 1])], axis=1)
