@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
+from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
@@ -26,6 +27,7 @@ from .sim.planning import resample
 from .sim.robot import Robot, bicycle_step
 from .sim.scenarios import check_scenario, check_split, make_episode
 from .sim.sensors import CostmapSensor
+from .sim.world import World
 
 RESET_OPTIONS = ("episode_index",)
 
@@ -211,6 +213,32 @@ class LDPNavEnv(gym.Env):
             raise RuntimeError("call reset() before render()")
         return render_frame(self)
 
-    @property
-    def pose(self) -> np.ndarray:
-        return self.robot.pose.copy()
+    def privileged(self) -> "PrivilegedState":
+        """Ground truth for experts (never a policy input): the true geometry and the
+        pedestrians' states, in the world frame."""
+        return PrivilegedState(
+            pose=self.robot.pose.copy(),
+            speed=self.speed,
+            steering=self.steering,
+            goal=self.episode.goal.copy(),
+            world=self.episode.world,
+            ped_positions=self.crowd.positions.copy(),
+            ped_velocities=self.crowd.velocities.copy(),
+            ped_radius=self.params.ped_radius,
+            global_path=None if self._path_world is None else self._path_world.copy(),
+            params=self.params,
+        )
+
+
+@dataclass(frozen=True)
+class PrivilegedState:
+    pose: np.ndarray  # (x, y, yaw)
+    speed: float
+    steering: float
+    goal: np.ndarray  # (x, y)
+    world: World  # static obstacles: .obstacles, .segments, .circles, .clearance(points)
+    ped_positions: np.ndarray  # (n, 2)
+    ped_velocities: np.ndarray  # (n, 2)
+    ped_radius: float
+    global_path: np.ndarray | None  # (100, 2) A* path resampled, world frame
+    params: SimParams
