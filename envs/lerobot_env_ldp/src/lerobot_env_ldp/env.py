@@ -80,7 +80,7 @@ class LDPNavEnv(gym.Env):
         self.robot.set_pose(ep.start)
         self.crowd = Crowd(
             ep.pedestrians, ep.world.obstacles, ep.world.space, ep.start,
-            robot_radius=math.hypot(p.robot_length, p.robot_width) / 2, robot_max_speed=p.max_speed,
+            robot_radius=math.hypot(p.robot_length, p.robot_width) / 2 + p.ped_robot_clearance, robot_max_speed=p.max_speed,
             dt=p.dt, radius=p.ped_radius, max_speed=p.ped_max_speed, neighbor_dist=p.ped_neighbor_dist,
             max_neighbors=p.ped_max_neighbors, time_horizon=p.ped_time_horizon,
             time_horizon_obst=p.ped_time_horizon_obst, goal_radius=p.ped_goal_radius, blind=p.blind_pedestrians,

@@ -59,12 +59,18 @@ class SimParams:
     # Pedestrians (ORCA).
     ped_radius: float = 0.5
     ped_max_speed: float = 0.4
-    ped_neighbor_dist: float = 0.5
+    ped_neighbor_dist: float = 3.0
+    """ORCA neighbour distance. The original's 0.5 m is less than the sum of two radii, so
+    its pedestrians never saw each other or the robot; 0.5 (with blind_pedestrians=True)
+    reproduces it. 3.0 m lets them react."""
     ped_max_neighbors: int = 10
     ped_time_horizon: float = 5.0
     ped_time_horizon_obst: float = 5.0
     ped_goal_radius: float = 0.2
     ped_return_prob: float = 0.5  # chance that a pedestrian walks back to its start
+    ped_robot_clearance: float = 0.3
+    """Extra radius ORCA gives the robot beyond its footprint's circumcircle (0.61 m): the
+    room pedestrians leave it. 0.0 with blind_pedestrians=True is the original."""
     blind_pedestrians: bool = False
     """True reproduces the original: ORCA sees the robot only at its initial pose."""
 

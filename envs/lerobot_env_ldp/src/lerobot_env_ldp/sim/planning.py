@@ -18,7 +18,10 @@ import pyastar2d
 
 from .world import World
 
-_LOS_SAMPLES = 48  # samples per line-of-sight test; lines are at most ~23 m (0.5 m spacing)
+_STRIDE = 4  # string pulling looks at every 4th A* cell (0.4 m apart)...
+_WINDOW = 30  # ...at most 30 of them ahead (12 m) per straight segment,
+_LOS_SAMPLES = 40  # sampling each line of sight at least every 0.3 m.
+_LOS_T = np.linspace(0.0, 1.0, _LOS_SAMPLES)[None, :, None]
 
 
 class GlobalPlanner:
@@ -41,65 +44,68 @@ class GlobalPlanner:
         cx, cy = np.meshgrid(np.arange(-kc, kc + 1), np.arange(-kc, kc + 1), indexing="ij")
         keep = np.hypot(cx, cy) * self.res <= inflation
         self._carve_offsets = np.stack([cx[keep], cy[keep]], axis=1)
-        self.blocked = self.static_blocked
+        self.static_weights = np.where(self.static_blocked, np.inf, 1.0).astype(np.float32)
+        self.weights = self.static_weights
+
+    @property
+    def blocked(self) -> np.ndarray:
+        return np.isinf(self.weights)
 
     def cell(self, p: np.ndarray) -> tuple[int, int]:
         i = np.clip((np.asarray(p) / self.res).astype(int), 0, self.n - 1)
         return int(i[0]), int(i[1])
 
     def update_pedestrians(self, ped_positions: np.ndarray) -> None:
-        """Blocked grid = static obstacles + inflated pedestrian discs."""
+        """A* weights = static obstacles + inflated pedestrian discs (inf = blocked)."""
         if len(ped_positions) == 0:
-            self.blocked = self.static_blocked
+            self.weights = self.static_weights
             return
-        blocked = self.static_blocked.copy()
+        weights = self.static_weights.copy()
         centres = (np.asarray(ped_positions) / self.res).astype(int)
         cells = (centres[:, None, :] + self._ped_offsets[None]).reshape(-1, 2)
         ok = (cells >= 0).all(axis=1) & (cells < self.n).all(axis=1)
-        blocked[cells[ok, 0], cells[ok, 1]] = True
-        self.blocked = blocked
+        weights[cells[ok, 0], cells[ok, 1]] = np.inf
+        self.weights = weights
 
-    def _carve(self, blocked: np.ndarray, p: np.ndarray) -> np.ndarray:
+    def _carve(self, weights: np.ndarray, p: np.ndarray) -> np.ndarray:
         """Free the inflated (not core) cells around p, so a robot standing close to an
         obstacle can still plan out of the inflation zone."""
         c = np.array(self.cell(p))
-        if not blocked[c[0], c[1]]:
-            return blocked
+        if weights[c[0], c[1]] == 1.0:
+            return weights
         cells = c + self._carve_offsets
         ok = (cells >= 0).all(axis=1) & (cells < self.n).all(axis=1)
         cells = cells[ok]
-        blocked = blocked.copy()
+        weights = weights.copy()
         free = ~self.core_blocked[cells[:, 0], cells[:, 1]]
-        blocked[cells[free, 0], cells[free, 1]] = False
-        return blocked
+        weights[cells[free, 0], cells[free, 1]] = 1.0
+        return weights
 
-    def plan(self, start: np.ndarray, goal: np.ndarray, blocked: np.ndarray | None = None):
+    def plan(self, start: np.ndarray, goal: np.ndarray, weights: np.ndarray | None = None):
         """Taut path from start to goal as (m, 2) world points, or None if none exists."""
-        blocked = self.blocked if blocked is None else blocked
-        blocked = self._carve(self._carve(blocked, start), goal)
-        weights = np.where(blocked, np.inf, 1.0).astype(np.float32)
+        weights = self.weights if weights is None else weights
+        weights = self._carve(self._carve(weights, start), goal)
         cells = pyastar2d.astar_path(weights, self.cell(start), self.cell(goal), allow_diagonal=True)
         if cells is None:
             return None
-        # Every 3rd cell (and the last) is enough for string pulling: 0.3 m apart.
-        cells = np.concatenate([cells[:-1:3], cells[-1:]])
+        cells = np.concatenate([cells[:-1:_STRIDE], cells[-1:]])
         points = (cells + 0.5) * self.res
         points[0] = start
         points[-1] = goal
-        return self._string_pull(points, blocked)
+        return self._string_pull(points, weights)
 
-    def _visible(self, a: np.ndarray, targets: np.ndarray, blocked: np.ndarray) -> np.ndarray:
-        t = np.linspace(0.0, 1.0, _LOS_SAMPLES)[None, :, None]
-        samples = a[None, None, :] + t * (targets[:, None, :] - a[None, None, :])
-        idx = np.clip((samples / self.res).astype(int), 0, self.n - 1)
-        return ~blocked[idx[..., 0], idx[..., 1]].any(axis=1)
+    def _visible(self, a: np.ndarray, targets: np.ndarray, weights: np.ndarray) -> np.ndarray:
+        samples = a + _LOS_T * (targets[:, None, :] - a)  # (k, samples, 2), inside the grid
+        idx = (samples * (1.0 / self.res)).astype(np.intp)
+        flat = np.minimum(idx[..., 0], self.n - 1) * self.n + np.minimum(idx[..., 1], self.n - 1)
+        return ~np.isinf(weights.ravel()[flat]).any(axis=1)
 
-    def _string_pull(self, points: np.ndarray, blocked: np.ndarray) -> np.ndarray:
+    def _string_pull(self, points: np.ndarray, weights: np.ndarray) -> np.ndarray:
         out = [points[0]]
         i = 0
         last = len(points) - 1
         while i < last:
-            visible = self._visible(points[i], points[i + 1 :], blocked)
+            visible = self._visible(points[i], points[i + 1 : i + 1 + _WINDOW], weights)
             # Farthest visible waypoint; the next cell is always reachable.
             j = i + 1 + (int(np.flatnonzero(visible)[-1]) if visible.any() else 0)
             out.append(points[j])
