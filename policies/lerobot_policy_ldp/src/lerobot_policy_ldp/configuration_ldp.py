@@ -1,0 +1,301 @@
+"""Configuration of LDP, the local diffusion planner (policy type "ldp").
+
+Defaults follow the original LDP implementation (DDPM-100, squaredcos_cap_v2, clip_sample,
+epsilon prediction, To=2 / T=8 / Ta=4, AdamW 1e-4, cosine schedule with 500 warm-up steps,
+EMA weights for evaluation) with two deliberate differences, both one flag away:
+  - the U-Net is CPU-sized (`unet_size="small"`, down dims (64, 128, 256));
+    `--policy.unet_size=original` gives the original (256, 512, 1024);
+  - the costmap encoder is a small CNN (`costmap_encoder="small_cnn"`);
+    `--policy.costmap_encoder=resnet18` gives the original ResNet-18 with GroupNorm and spatial softmax.
+Classifier-free guidance (the paper's omega and beta) is trained through condition dropout.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+from lerobot.configs import NormalizationMode, PreTrainedConfig
+from lerobot.optim import AdamWConfig, DiffuserSchedulerConfig
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGES, OBS_STATE
+
+logger = logging.getLogger(__name__)
+
+UNET_PRESETS: dict[str, tuple[int, ...]] = {
+    "small": (64, 128, 256),  # CPU-friendly default
+    "original": (256, 512, 1024),  # the original LDP / Diffusion Policy U-Net
+}
+COSTMAP_ENCODERS = ("small_cnn", "resnet18")
+SAMPLERS = ("DDPM", "DDIM")
+PREDICTION_TYPES = ("epsilon", "sample")
+
+
+@PreTrainedConfig.register_subclass("ldp")
+@dataclass
+class LdpConfig(PreTrainedConfig):
+    """LDP configuration.
+
+    Inputs (keys of the LDP dataset and env; names configurable):
+        costmap_key  (3, H, W) float in [0, 1]: egocentric costmap, the 3 channels identical.
+        state_key    (S,): the first `goal_dim` entries are the goal vector (x, y, bearing in the
+                     robot frame); the next 2 are speed and steering (used only with use_motion_state).
+        path_key     (2 * n_points,): global A* path points in the robot frame, flattened.
+    Output: action (A,) = (speed, steering).
+
+    Per observation step the conditioning is [costmap feature, goal, global path] (each
+    switchable: use_costmap / use_goal / use_global_path; use_global_path=false is the paper's
+    "w/o GP" ablation); the To steps are concatenated into the U-Net's global conditioning.
+
+    Guidance (paper, Algorithm 1): eps = eps(A, k) + omega * (eps(A, O, k) - eps(A, k)), where
+    eps(A, k) is the U-Net run with the whole observation conditioning replaced by a learned null
+    embedding; training replaces the conditioning by that embedding with probability
+    `cond_dropout_prob`. omega = 1 is the plain conditional model (one U-Net pass per step),
+    omega = 0 the unconditional one. `sample_scale` is the paper's beta: it multiplies the
+    covariance of the initial noise and of every step's noise (A^K ~ N(0, beta I),
+    A^{k-1} ~ N(mu, beta Sigma)), i.e. the noise is scaled by sqrt(beta).
+
+    Normalisation: the costmap is IDENTITY (it is a categorical 4-level image already in [0, 1];
+    the encoder maps it to [-1, 1] with the fixed affine 2x - 1; ImageNet or dataset mean/std
+    would be meaningless for it); state (goal), environment state (path) and action are min-max
+    to [-1, 1] as in the original.
+    """
+
+    # Horizons (Diffusion Policy alignment: actions[To-1 : To-1+Ta] are executed).
+    n_obs_steps: int = 2
+    horizon: int = 8
+    n_action_steps: int = 4
+
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "VISUAL": NormalizationMode.IDENTITY,
+            "STATE": NormalizationMode.MIN_MAX,
+            "ENV": NormalizationMode.MIN_MAX,
+            "ACTION": NormalizationMode.MIN_MAX,
+        }
+    )
+    # Sample only windows whose executed actions are real (horizon - n_action_steps - n_obs_steps + 1).
+    drop_n_last_frames: int = 3
+
+    # Conditions.
+    costmap_key: str = f"{OBS_IMAGES}.costmap"
+    state_key: str = OBS_STATE
+    path_key: str = OBS_ENV_STATE
+    use_costmap: bool = True
+    use_goal: bool = True
+    use_global_path: bool = True  # false: the paper's "w/o GP" ablation
+    use_motion_state: bool = False  # also condition on (speed, steering); the original did not
+    goal_dim: int = 3
+
+    # Costmap encoder.
+    costmap_encoder: str = "small_cnn"  # or "resnet18" (original: GroupNorm + spatial softmax)
+    costmap_feature_dim: int = 16  # per frame, as the original
+    small_cnn_channels: tuple[int, ...] = (16, 32, 32)
+    spatial_softmax_num_keypoints: int = 32
+
+    # U-Net (lerobot's DiffusionConditionalUnet1d).
+    unet_size: str = "small"  # "small" | "original" | "custom" (then down_dims is required)
+    down_dims: tuple[int, ...] | None = None
+    kernel_size: int = 5
+    n_groups: int = 8
+    diffusion_step_embed_dim: int = 128
+    use_film_scale_modulation: bool = True
+    gradient_checkpointing: bool = False
+
+    # Noise schedule (training).
+    num_train_timesteps: int = 100
+    beta_schedule: str = "squaredcos_cap_v2"
+    beta_start: float = 0.0001
+    beta_end: float = 0.02
+    prediction_type: str = "epsilon"
+    clip_sample: bool = True
+    clip_sample_range: float = 1.0
+
+    # Sampling (inference), independent of training.
+    sampler: str = "DDPM"  # "DDPM" | "DDIM"
+    num_inference_steps: int | None = None  # None: num_train_timesteps
+    ddim_eta: float = 0.0  # DDIM stochasticity (0: deterministic given the initial noise)
+    guidance_scale: float = 1.5  # omega; the paper uses omega > 1
+    cond_dropout_prob: float = 0.1  # trains the unconditional (null-embedding) branch
+    sample_scale: float = 1.0  # beta
+
+    # Loss.
+    do_mask_loss_for_padding: bool = False
+
+    # EMA of the weights (used for sampling and saved with the checkpoint).
+    use_ema: bool = True
+    ema_power: float = 0.75
+    ema_inv_gamma: float = 1.0
+    ema_min_decay: float = 0.0
+    ema_max_decay: float = 0.9999
+    ema_update_after_step: int = 0
+
+    # Training presets.
+    optimizer_lr: float = 1e-4
+    optimizer_betas: tuple[float, float] = (0.95, 0.999)
+    optimizer_eps: float = 1e-8
+    optimizer_weight_decay: float = 1e-6
+    optimizer_grad_clip_norm: float = 10.0
+    scheduler_name: str = "cosine"
+    scheduler_warmup_steps: int = 500
+
+    def __post_init__(self):
+        super().__post_init__()
+        self._resolve_down_dims()
+        errors = self._validation_errors()
+        if errors:
+            raise ValueError("Invalid LdpConfig:\n  - " + "\n  - ".join(errors))
+        if self.guidance_scale != 1.0 and self.cond_dropout_prob == 0.0:
+            logger.warning(
+                "guidance_scale=%s uses the unconditional branch, but cond_dropout_prob=0 never trains it: "
+                "only use this with a checkpoint trained with condition dropout.",
+                self.guidance_scale,
+            )
+
+    def _resolve_down_dims(self) -> None:
+        if self.unet_size == "custom":
+            if not self.down_dims:
+                raise ValueError("unet_size='custom' needs down_dims, e.g. --policy.down_dims='[128,256,512]'.")
+            self.down_dims = tuple(int(d) for d in self.down_dims)
+            return
+        if self.unet_size not in UNET_PRESETS:
+            raise ValueError(
+                f"unet_size={self.unet_size!r} is not one of {sorted(UNET_PRESETS) + ['custom']}."
+            )
+        preset = UNET_PRESETS[self.unet_size]
+        if self.down_dims is not None and tuple(self.down_dims) != preset:
+            raise ValueError(
+                f"down_dims={tuple(self.down_dims)} contradicts unet_size={self.unet_size!r} ({preset}); "
+                "set unet_size='custom' to choose down_dims yourself."
+            )
+        self.down_dims = preset
+
+    def _validation_errors(self) -> list[str]:
+        e: list[str] = []
+        for name in ("n_obs_steps", "horizon", "n_action_steps", "num_train_timesteps", "goal_dim"):
+            if int(getattr(self, name)) < 1:
+                e.append(f"{name}={getattr(self, name)} must be >= 1.")
+        if self.n_action_steps > self.horizon - self.n_obs_steps + 1:
+            e.append(
+                f"n_action_steps={self.n_action_steps} must be <= horizon - n_obs_steps + 1 = "
+                f"{self.horizon - self.n_obs_steps + 1} (the executed actions start at the current step)."
+            )
+        if self.drop_n_last_frames < 0:
+            e.append(f"drop_n_last_frames={self.drop_n_last_frames} must be >= 0.")
+        if not (self.use_costmap or self.use_goal or self.use_global_path or self.use_motion_state):
+            e.append("at least one condition must be used (use_costmap, use_goal, use_global_path, use_motion_state).")
+        if self.costmap_encoder not in COSTMAP_ENCODERS:
+            e.append(f"costmap_encoder={self.costmap_encoder!r} is not one of {list(COSTMAP_ENCODERS)}.")
+        if self.costmap_feature_dim < 1 or self.spatial_softmax_num_keypoints < 1:
+            e.append("costmap_feature_dim and spatial_softmax_num_keypoints must be >= 1.")
+        if not self.small_cnn_channels or any(c < 1 for c in self.small_cnn_channels):
+            e.append(f"small_cnn_channels={self.small_cnn_channels} must be a non-empty list of positive ints.")
+        if any(d < 1 or d % self.n_groups for d in self.down_dims):
+            e.append(f"every down_dims entry {self.down_dims} must be a positive multiple of n_groups={self.n_groups}.")
+        # The U-Net halves the time axis before every stage but the last.
+        factor = 2 ** (len(self.down_dims) - 1)
+        if self.horizon % factor:
+            e.append(
+                f"horizon={self.horizon} must be a multiple of 2**(len(down_dims)-1) = {factor} "
+                f"for down_dims={self.down_dims}."
+            )
+        if self.prediction_type not in PREDICTION_TYPES:
+            e.append(f"prediction_type={self.prediction_type!r} is not one of {list(PREDICTION_TYPES)}.")
+        if self.sampler not in SAMPLERS:
+            e.append(f"sampler={self.sampler!r} is not one of {list(SAMPLERS)}.")
+        if self.num_inference_steps is not None and not (1 <= self.num_inference_steps <= self.num_train_timesteps):
+            e.append(
+                f"num_inference_steps={self.num_inference_steps} must be in [1, num_train_timesteps="
+                f"{self.num_train_timesteps}] (or null for num_train_timesteps)."
+            )
+        if self.clip_sample_range <= 0:
+            e.append(f"clip_sample_range={self.clip_sample_range} must be > 0.")
+        if not self.ddim_eta >= 0:
+            e.append(f"ddim_eta={self.ddim_eta} must be >= 0.")
+        if not self.guidance_scale >= 0:
+            e.append(f"guidance_scale (omega)={self.guidance_scale} must be >= 0 (1: conditional, 0: unconditional).")
+        if not self.sample_scale > 0:
+            e.append(f"sample_scale (beta)={self.sample_scale} must be > 0 (1: standard noise).")
+        if not (0.0 <= self.cond_dropout_prob < 1.0):
+            e.append(f"cond_dropout_prob={self.cond_dropout_prob} must be in [0, 1).")
+        if not (0.0 <= self.ema_min_decay <= self.ema_max_decay < 1.0):
+            e.append(
+                f"EMA decays must satisfy 0 <= ema_min_decay ({self.ema_min_decay}) <= ema_max_decay "
+                f"({self.ema_max_decay}) < 1."
+            )
+        if self.ema_power <= 0 or self.ema_inv_gamma <= 0:
+            e.append(f"ema_power={self.ema_power} and ema_inv_gamma={self.ema_inv_gamma} must be > 0.")
+        if self.optimizer_lr <= 0:
+            e.append(f"optimizer_lr={self.optimizer_lr} must be > 0.")
+        return e
+
+    # ----- features -----
+    @property
+    def inference_steps(self) -> int:
+        return self.num_train_timesteps if self.num_inference_steps is None else self.num_inference_steps
+
+    def required_inputs(self) -> dict[str, str]:
+        """The input keys this configuration reads, with what each is used for."""
+        req: dict[str, str] = {}
+        if self.use_costmap:
+            req[self.costmap_key] = "costmap image (C, H, W)"
+        if self.use_goal or self.use_motion_state:
+            req[self.state_key] = "state vector (goal first)"
+        if self.use_global_path:
+            req[self.path_key] = "global path points, flattened"
+        return req
+
+    def validate_features(self) -> None:
+        feats = self.input_features or {}
+        for key, what in self.required_inputs().items():
+            if key not in feats:
+                raise ValueError(
+                    f"LDP needs the input feature {key!r} ({what}) but the inputs are {sorted(feats)}; "
+                    "disable that condition or rename the key (costmap_key / state_key / path_key)."
+                )
+        if self.use_costmap:
+            shape = tuple(feats[self.costmap_key].shape)
+            if len(shape) != 3 or (self.costmap_encoder == "resnet18" and shape[0] != 3):
+                raise ValueError(
+                    f"{self.costmap_key!r} has shape {shape}; expected (C, H, W)"
+                    + (" with C = 3 for the resnet18 encoder." if self.costmap_encoder == "resnet18" else ".")
+                )
+        if self.use_goal or self.use_motion_state:
+            need = self.goal_dim + (2 if self.use_motion_state else 0)  # motion state follows the goal
+            shape = tuple(feats[self.state_key].shape)
+            if len(shape) != 1 or shape[0] < need:
+                raise ValueError(
+                    f"{self.state_key!r} has shape {shape}; expected (S,) with S >= {need} "
+                    f"(goal_dim={self.goal_dim}{', then speed and steering' if self.use_motion_state else ''})."
+                )
+        if self.use_global_path:
+            shape = tuple(feats[self.path_key].shape)
+            if len(shape) != 1 or shape[0] % 2:
+                raise ValueError(f"{self.path_key!r} has shape {shape}; expected (2 * n_points,).")
+        if self.action_feature is None or len(self.action_feature.shape) != 1:
+            raise ValueError(
+                f"LDP needs an output feature {ACTION!r} of shape (A,); outputs are {self.output_features}."
+            )
+
+    @property
+    def observation_delta_indices(self) -> list[int]:
+        return list(range(1 - self.n_obs_steps, 1))
+
+    @property
+    def action_delta_indices(self) -> list[int]:
+        return list(range(1 - self.n_obs_steps, 1 - self.n_obs_steps + self.horizon))
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None
+
+    def get_optimizer_preset(self) -> AdamWConfig:
+        return AdamWConfig(
+            lr=self.optimizer_lr,
+            betas=tuple(self.optimizer_betas),
+            eps=self.optimizer_eps,
+            weight_decay=self.optimizer_weight_decay,
+            grad_clip_norm=self.optimizer_grad_clip_norm,
+        )
+
+    def get_scheduler_preset(self) -> DiffuserSchedulerConfig:
+        return DiffuserSchedulerConfig(name=self.scheduler_name, num_warmup_steps=self.scheduler_warmup_steps)

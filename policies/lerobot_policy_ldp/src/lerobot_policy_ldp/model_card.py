@@ -1,0 +1,140 @@
+"""The model card LDP writes on push_to_hub: what LDP is, its inputs, sampler and how it was trained."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from huggingface_hub import ModelCard, ModelCardData
+
+from lerobot.__version__ import __version__ as LEROBOT_VERSION
+
+if TYPE_CHECKING:
+    from .modeling_ldp import LdpPolicy
+
+CODE_URL = "https://github.com/WenhaoYu1998/LDP"  # the original implementation
+
+TEMPLATE = """---
+{{ card_data }}
+---
+
+# LDP: local diffusion planner{% if repo_id %} ({{ repo_id }}){% endif %}
+
+**LDP** (W. Yu, J. Peng, H. Yang, J. Zhang, Y. Duan, J. Ji, Y. Zhang: *LDP: A Local Diffusion
+Planner for Efficient Robot Navigation and Collision Avoidance*; original code {{ code_url }}) is a local motion planner for a car-like
+(Ackermann) robot. A 1-D conditional U-Net denoises a sequence of {{ c.horizon }} future actions
+(speed m/s, steering rad) with DDPM, conditioned on the last {{ c.n_obs_steps }} observations of
+an egocentric laser costmap, the goal in the robot frame and a few points of the global A* path.
+The denoising uses classifier-free guidance,
+`eps = eps(A, k) + omega * (eps(A, O, k) - eps(A, k))`, with a learned null embedding for the
+unconditional branch, and a sample scale beta on the sampling noise. The robot executes
+{{ c.n_action_steps }} actions of every plan, then replans ({{ replan_s }} s at 0.4 s per step).
+
+This checkpoint was trained with [LeRobot](https://github.com/huggingface/lerobot) {{ lerobot_version }}
+and the `lerobot_policy_ldp` plugin (policy type `ldp`).
+
+## Model
+
+| item | value |
+|---|---|
+| conditions | {{ conditions }} |
+| costmap encoder | {{ c.costmap_encoder }} -> {{ c.costmap_feature_dim }}-d feature per frame |
+| U-Net | lerobot DiffusionConditionalUnet1d, down dims {{ down_dims }}, kernel {{ c.kernel_size }}, FiLM |
+| parameters | {{ n_params }} (U-Net {{ n_unet }}) |
+| diffusion | {{ c.num_train_timesteps }} train steps, {{ c.beta_schedule }}, {{ c.prediction_type }} prediction, clip_sample={{ c.clip_sample }} |
+| sampler (default) | {{ c.sampler }} with {{ c.inference_steps }} steps |
+| guidance omega / sample scale beta | {{ c.guidance_scale }} / {{ c.sample_scale }} (condition dropout {{ c.cond_dropout_prob }} in training) |
+| horizons | To = {{ c.n_obs_steps }}, T = {{ c.horizon }}, Ta = {{ c.n_action_steps }} |
+| normalisation | costmap identity (4-level image in [0, 1]); goal, path and action min-max to [-1, 1] |
+| EMA | {{ ema }} |
+
+### Inputs
+
+{% for key, ft in input_features.items() -%}
+- `{{ key }}`: {{ ft.type.value if ft.type.value is defined else ft.type }} {{ ft.shape }}
+{% endfor %}
+Output: {% for key, ft in output_features.items() %}`{{ key }}` {{ ft.shape }}{% endfor %}
+
+## Training
+
+{% if training -%}
+| item | value |
+|---|---|
+| dataset | {{ dataset_repo_id or 'not recorded in this checkpoint' }}{% if dataset %} ({{ dataset.episodes }} episodes, {{ dataset.frames }} frames at {{ dataset.fps }} fps){% endif %} |
+| steps / batch size | {{ training.steps }} / {{ training.batch_size }} |
+| optimizer | {{ training.optimizer }}, lr {{ training.lr }}, betas {{ c.optimizer_betas }}, weight decay {{ c.optimizer_weight_decay }} |
+| lr schedule | {{ c.scheduler_name }} with {{ c.scheduler_warmup_steps }} warm-up steps |
+| seed | {{ training.seed }} |
+{% else -%}
+Dataset: {{ dataset_repo_id or 'not recorded in this checkpoint' }}. Optimizer preset: AdamW lr {{ c.optimizer_lr }}, betas {{ c.optimizer_betas }},
+weight decay {{ c.optimizer_weight_decay }}, {{ c.scheduler_name }} schedule with {{ c.scheduler_warmup_steps }} warm-up steps.
+{% endif %}
+{% if dataset and dataset.tasks %}Tasks: {{ dataset.tasks | join(", ") }}.{% endif %}
+
+## Use
+
+```bash
+pip install lerobot_policy_ldp lerobot_env_ldp
+lerobot-eval --policy.path={{ repo_id or "<this repo>" }} --env.type=ldp --env.task=static \\
+  --eval.n_episodes=10 --eval.batch_size=1 --policy.device=cpu
+# a faster sampler at evaluation, independent of training:
+#   --policy.sampler=DDIM --policy.num_inference_steps=10 --policy.guidance_scale=1.5
+```
+
+```python
+from lerobot_policy_ldp.modeling_ldp import LdpPolicy
+policy = LdpPolicy.from_pretrained("{{ repo_id or "<this repo>" }}")
+```
+"""
+
+
+def make_model_card(
+    policy: LdpPolicy, dataset_repo_id: str, license: str | None, tags: list[str] | None, cfg=None, dataset_meta=None
+) -> ModelCard:
+    from lerobot.policies.pretrained import _build_card_context
+
+    c = policy.config
+    card_data = ModelCardData(
+        license=license or "apache-2.0",
+        library_name="lerobot",
+        pipeline_tag="robotics",
+        tags=sorted(set(tags or []) | {"robotics", "lerobot", "ldp", "diffusion-policy", "navigation"}),
+        model_name="ldp",
+        datasets=dataset_repo_id,
+    )
+    context = _build_card_context(cfg, dataset_meta, c.input_features, c.output_features)
+    n = policy.num_parameters()
+    conditions = [
+        name
+        for name, on in (
+            ("costmap", c.use_costmap),
+            (f"goal ({c.goal_dim}-d)", c.use_goal),
+            ("speed and steering", c.use_motion_state),
+            ("global path", c.use_global_path),
+        )
+        if on
+    ]
+    if not c.use_global_path:
+        conditions.append("(w/o GP ablation)")
+    card = ModelCard.from_template(
+        card_data,
+        template_str=TEMPLATE,
+        c=c,
+        repo_id=c.repo_id,
+        dataset_repo_id=dataset_repo_id,
+        code_url=CODE_URL,
+        replan_s=round(0.4 * c.n_action_steps, 2),
+        conditions=", ".join(conditions),
+        down_dims=tuple(c.down_dims),
+        n_params=f"{n['total_trainable']:,}",
+        n_unet=f"{n['unet']:,}",
+        ema=(
+            f"power {c.ema_power}, max decay {c.ema_max_decay}; the EMA weights sample the actions"
+            if c.use_ema
+            else "off"
+        ),
+        lerobot_version=LEROBOT_VERSION,
+        **context,
+    )
+    # No card.validate(): it is a request to the Hub's validation endpoint (the upload validates anyway),
+    # and saving a checkpoint must work offline.
+    return card

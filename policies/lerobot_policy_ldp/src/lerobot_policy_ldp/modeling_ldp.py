@@ -1,0 +1,453 @@
+"""LDP: local diffusion planner (Yu et al.), as a LeRobot policy.
+
+The costmap, goal and global-path encodings of the To observation steps form the global
+conditioning of lerobot's 1-D conditional U-Net (DiffusionConditionalUnet1d, FiLM), which
+denoises a (T, A) action sequence. Sampling uses classifier-free guidance exactly as the
+paper's Algorithm 1 (both branches in one batched U-Net call), and the sample scale beta
+multiplies the covariance of the initial and of every step's noise.
+
+The U-Net, SpatialSoftmax, the ResNet encoder, the noise-scheduler factory and populate_queues
+are imported from lerobot (pinned to 0.6.1: they are not declared public API).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from types import SimpleNamespace
+
+import torch
+import torch.nn.functional as F  # noqa: N812
+from torch import Tensor, nn
+
+from lerobot.configs import PolicyFeature
+from lerobot.policies.diffusion.modeling_diffusion import (
+    DiffusionConditionalUnet1d,
+    DiffusionRgbEncoder,
+    SpatialSoftmax,
+    _make_noise_scheduler,
+)
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.policies.utils import populate_queues
+from lerobot.utils.constants import ACTION
+
+from .configuration_ldp import LdpConfig
+
+ACTION_IS_PAD = "action_is_pad"
+
+
+def _groups(channels: int, preferred: int = 8) -> int:
+    return preferred if channels % preferred == 0 else 1
+
+
+class SmallCostmapEncoder(nn.Module):
+    """A CPU-cheap conv encoder: 3 strided convs (GroupNorm, Mish), spatial softmax, linear.
+
+    The costmap's channels are identical copies of one 4-level map, so their mean is the input.
+    """
+
+    def __init__(self, image_shape: tuple[int, ...], channels: tuple[int, ...], num_kp: int, feature_dim: int):
+        super().__init__()
+        layers: list[nn.Module] = []
+        c_in = 1
+        for i, c in enumerate(channels):
+            k, stride = (5, 2) if i == 0 else (3, 2 if i < len(channels) - 1 else 1)
+            layers += [nn.Conv2d(c_in, c, k, stride, k // 2), nn.GroupNorm(_groups(c), c), nn.Mish()]
+            c_in = c
+        self.backbone = nn.Sequential(*layers)
+        with torch.no_grad():
+            fmap = self.backbone(torch.zeros(1, 1, *image_shape[1:])).shape[1:]
+        self.pool = SpatialSoftmax(tuple(fmap), num_kp=num_kp)
+        self.out = nn.Linear(2 * num_kp, feature_dim)
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = x.mean(dim=1, keepdim=True) * 2.0 - 1.0  # [0, 1] levels -> [-1, 1]
+        return self.out(torch.flatten(self.pool(self.backbone(x)), start_dim=1))
+
+
+class ResNetCostmapEncoder(nn.Module):
+    """The original's encoder: ResNet-18 (no pretrained weights) with GroupNorm, spatial softmax,
+    then a linear projection to `feature_dim` (lerobot's DiffusionRgbEncoder, reused)."""
+
+    def __init__(self, image_key: str, image_shape: tuple[int, ...], num_kp: int, feature_dim: int):
+        super().__init__()
+        enc_cfg = SimpleNamespace(
+            resize_shape=None,
+            crop_shape=None,
+            crop_is_random=False,
+            vision_backbone="resnet18",
+            pretrained_backbone_weights=None,
+            use_group_norm=True,
+            spatial_softmax_num_keypoints=num_kp,
+            image_features={image_key: SimpleNamespace(shape=tuple(image_shape))},
+        )
+        self.rgb = DiffusionRgbEncoder(enc_cfg)
+        self.out = nn.Linear(self.rgb.feature_dim, feature_dim)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.out(self.rgb(x * 2.0 - 1.0))
+
+
+class LdpModel(nn.Module):
+    """Observation encoders, null embedding, U-Net and the two noise schedulers."""
+
+    def __init__(self, config: LdpConfig):
+        super().__init__()
+        self.config = config
+        feats = config.input_features or {}
+        per_step = 0
+        if config.use_costmap:
+            shape = tuple(feats[config.costmap_key].shape)
+            if config.costmap_encoder == "small_cnn":
+                self.costmap_encoder = SmallCostmapEncoder(
+                    shape, tuple(config.small_cnn_channels), config.spatial_softmax_num_keypoints,
+                    config.costmap_feature_dim,
+                )
+            else:
+                self.costmap_encoder = ResNetCostmapEncoder(
+                    config.costmap_key, shape, config.spatial_softmax_num_keypoints, config.costmap_feature_dim
+                )
+            per_step += config.costmap_feature_dim
+        if config.use_goal:
+            per_step += config.goal_dim
+        if config.use_motion_state:
+            per_step += 2
+        if config.use_global_path:
+            per_step += int(feats[config.path_key].shape[0])
+        self.cond_dim_per_step = per_step
+        self.global_cond_dim = per_step * config.n_obs_steps
+        # Replaces the whole observation conditioning in the unconditional branch eps(A, k).
+        self.null_cond = nn.Parameter(torch.zeros(self.global_cond_dim))
+        self.unet = DiffusionConditionalUnet1d(config, global_cond_dim=self.global_cond_dim)
+
+        sched_kwargs = dict(
+            num_train_timesteps=config.num_train_timesteps,
+            beta_start=config.beta_start,
+            beta_end=config.beta_end,
+            beta_schedule=config.beta_schedule,
+            clip_sample=config.clip_sample,
+            clip_sample_range=config.clip_sample_range,
+            prediction_type=config.prediction_type,
+        )
+        self._sched_kwargs = sched_kwargs
+        self.noise_scheduler = _make_noise_scheduler("DDPM", **sched_kwargs)  # training: always DDPM
+        self._sample_schedulers: dict[str, object] = {}
+
+    @property
+    def sample_scheduler(self):
+        """The sampler named by config.sampler (read at call time, so it can be changed after loading)."""
+        name = self.config.sampler
+        if name not in self._sample_schedulers:
+            self._sample_schedulers[name] = _make_noise_scheduler(name, **self._sched_kwargs)
+        return self._sample_schedulers[name]
+
+    # ----- input checks -----
+    def expected_shapes(self, with_time: bool) -> dict[str, tuple]:
+        """Key -> expected shape, "B" for the batch; with_time adds the To (T for action) axis."""
+        c, feats = self.config, self.config.input_features or {}
+        lead = ("B", c.n_obs_steps) if with_time else ("B",)
+        out: dict[str, tuple] = {}
+        if c.use_costmap:
+            out[c.costmap_key] = (*lead, *feats[c.costmap_key].shape)
+        if c.use_goal or c.use_motion_state:
+            out[c.state_key] = (*lead, *feats[c.state_key].shape)
+        if c.use_global_path:
+            out[c.path_key] = (*lead, *feats[c.path_key].shape)
+        return out
+
+    def check_batch(self, batch: dict[str, Tensor], with_time: bool, need_action: bool = False) -> int:
+        """Raise a KeyError / ValueError naming the key and the expected shape; return B."""
+        expected = self.expected_shapes(with_time)
+        if need_action:
+            expected[ACTION] = ("B", self.config.horizon, *self.config.action_feature.shape)
+        batch_size = None
+        for key, exp in expected.items():
+            if key not in batch:
+                raise KeyError(
+                    f"LDP batch is missing {key!r} (expected shape {_fmt(exp)}); batch keys: {sorted(batch)}"
+                )
+            got = tuple(batch[key].shape)
+            b = got[0] if got else None
+            ok = len(got) == len(exp) and all(e == "B" or e == g for e, g in zip(exp, got, strict=True))
+            if not ok or (batch_size is not None and b != batch_size):
+                raise ValueError(
+                    f"LDP batch[{key!r}] has shape {got}, expected {_fmt(exp)}"
+                    + (f" with B = {batch_size}" if batch_size is not None else "")
+                )
+            batch_size = b
+        return int(batch_size)
+
+    # ----- conditioning -----
+    def global_conditioning(self, batch: dict[str, Tensor]) -> Tensor:
+        """(B, To * cond_dim_per_step): per step [costmap feature, goal, (motion), path], steps concatenated."""
+        c = self.config
+        parts: list[Tensor] = []
+        if c.use_costmap:
+            img = batch[c.costmap_key]
+            b, s = img.shape[:2]
+            parts.append(self.costmap_encoder(img.flatten(0, 1)).unflatten(0, (b, s)))
+        if c.use_goal:
+            parts.append(batch[c.state_key][..., : c.goal_dim])
+        if c.use_motion_state:
+            parts.append(batch[c.state_key][..., c.goal_dim : c.goal_dim + 2])
+        if c.use_global_path:
+            parts.append(batch[c.path_key])
+        return torch.cat(parts, dim=-1).flatten(start_dim=1)
+
+    def null_conditioning(self, batch_size: int) -> Tensor:
+        return self.null_cond.unsqueeze(0).expand(batch_size, -1)
+
+    # ----- guided noise prediction -----
+    def guided_eps(self, x: Tensor, t: Tensor, cond: Tensor, omega: float | None = None) -> Tensor:
+        """eps = eps(A, k) + omega * (eps(A, O, k) - eps(A, k)); one U-Net call.
+
+        omega = 1 and omega = 0 need only one branch, so they run it alone (exactly the
+        conditional / unconditional prediction, half the cost); otherwise both branches go
+        through the U-Net as one batch of 2B.
+        """
+        omega = self.config.guidance_scale if omega is None else omega
+        if omega == 1.0:
+            return self.unet(x, t, global_cond=cond)
+        null = self.null_conditioning(x.shape[0]).to(cond.dtype)
+        if omega == 0.0:
+            return self.unet(x, t, global_cond=null)
+        return self.two_branch_eps(x, t, cond, omega)
+
+    def two_branch_eps(self, x: Tensor, t: Tensor, cond: Tensor, omega: float) -> Tensor:
+        null = self.null_conditioning(x.shape[0]).to(cond.dtype)
+        out = self.unet(torch.cat([x, x]), torch.cat([t, t]), global_cond=torch.cat([cond, null]))
+        eps_cond, eps_uncond = out.chunk(2)
+        return eps_uncond + omega * (eps_cond - eps_uncond)
+
+    # ----- sampling -----
+    def _ddpm_step(self, eps: Tensor, t: int, x: Tensor, noise_std_scale: float, generator) -> Tensor:
+        """One DDPM reverse step (diffusers' DDPMScheduler.step, variance "fixed_small"), with the
+        step noise scaled by sqrt(beta). diffusers' step draws its own noise, so the scaled version
+        is written out here using the scheduler's schedule (alphas_cumprod, previous_timestep)."""
+        s = self.sample_scheduler
+        prev_t = s.previous_timestep(t)
+        a_t = s.alphas_cumprod[t].to(x.dtype)
+        a_prev = s.alphas_cumprod[prev_t].to(x.dtype) if prev_t >= 0 else torch.ones((), dtype=x.dtype)
+        b_t, b_prev = 1 - a_t, 1 - a_prev
+        cur_alpha = a_t / a_prev
+        cur_beta = 1 - cur_alpha
+        if self.config.prediction_type == "epsilon":
+            x0 = (x - b_t.sqrt() * eps) / a_t.sqrt()
+        else:
+            x0 = eps
+        if self.config.clip_sample:
+            x0 = x0.clamp(-self.config.clip_sample_range, self.config.clip_sample_range)
+        mean = (a_prev.sqrt() * cur_beta / b_t) * x0 + (cur_alpha.sqrt() * b_prev / b_t) * x
+        if t > 0:
+            var = torch.clamp(b_prev / b_t * cur_beta, min=1e-20)
+            z = torch.randn(x.shape, generator=generator, device=x.device, dtype=x.dtype)
+            mean = mean + noise_std_scale * var.sqrt() * z
+        return mean
+
+    def conditional_sample(
+        self,
+        global_cond: Tensor,
+        noise: Tensor | None = None,
+        generator: torch.Generator | None = None,
+        omega: float | None = None,
+        num_inference_steps: int | None = None,
+    ) -> Tensor:
+        """Algorithm 1: A^K ~ N(0, beta I); A^{k-1} ~ N(mu(A^k, eps_bar), beta Sigma_k).
+
+        `noise` (optional) is a standard-normal draw of shape (B, T, A); it is scaled by sqrt(beta).
+        """
+        c = self.config
+        bsz = global_cond.shape[0]
+        scale = math.sqrt(c.sample_scale)
+        shape = (bsz, c.horizon, c.action_feature.shape[0])
+        if noise is None:
+            noise = torch.randn(shape, generator=generator, device=global_cond.device, dtype=global_cond.dtype)
+        elif tuple(noise.shape) != shape:
+            raise ValueError(f"noise has shape {tuple(noise.shape)}, expected {shape} (B, horizon, action_dim)")
+        x = noise * scale
+        sched = self.sample_scheduler
+        sched.set_timesteps(num_inference_steps or c.inference_steps)
+        for t in sched.timesteps:
+            t_int = int(t)
+            t_batch = torch.full((bsz,), t_int, dtype=torch.long, device=x.device)
+            eps = self.guided_eps(x, t_batch, global_cond, omega)
+            if c.sampler == "DDPM":
+                x = self._ddpm_step(eps, t_int, x, scale, generator)
+            else:
+                var_noise = None
+                if c.ddim_eta > 0:
+                    var_noise = scale * torch.randn(x.shape, generator=generator, device=x.device, dtype=x.dtype)
+                x = sched.step(eps, t_int, x, eta=c.ddim_eta, variance_noise=var_noise).prev_sample
+        if c.clip_sample:
+            x = x.clamp(-c.clip_sample_range, c.clip_sample_range)
+        return x
+
+    def generate_actions(self, batch: dict[str, Tensor], noise=None, generator=None, **kw) -> Tensor:
+        """(B, n_action_steps, A): the executed part of the plan, starting at the current step."""
+        cond = self.global_conditioning(batch)
+        plan = self.conditional_sample(cond, noise=noise, generator=generator, **kw)
+        start = self.config.n_obs_steps - 1
+        return plan[:, start : start + self.config.n_action_steps]
+
+    # ----- training -----
+    def compute_loss(self, batch: dict[str, Tensor], reduction: str = "mean") -> Tensor:
+        c = self.config
+        cond = self.global_conditioning(batch)
+        bsz = cond.shape[0]
+        if self.training and c.cond_dropout_prob > 0:
+            drop = torch.rand(bsz, device=cond.device) < c.cond_dropout_prob
+            cond = torch.where(drop[:, None], self.null_conditioning(bsz).to(cond.dtype), cond)
+        trajectory = batch[ACTION]
+        eps = torch.randn_like(trajectory)
+        timesteps = torch.randint(0, c.num_train_timesteps, (bsz,), device=trajectory.device).long()
+        noisy = self.noise_scheduler.add_noise(trajectory, eps, timesteps)
+        pred = self.unet(noisy, timesteps, global_cond=cond)
+        target = eps if c.prediction_type == "epsilon" else trajectory
+        loss = F.mse_loss(pred, target, reduction="none")  # (B, T, A)
+        if c.do_mask_loss_for_padding:
+            if ACTION_IS_PAD not in batch:
+                raise KeyError(f"do_mask_loss_for_padding=True needs {ACTION_IS_PAD!r} (B, horizon) in the batch")
+            mask = (~batch[ACTION_IS_PAD]).unsqueeze(-1).to(loss.dtype)
+            per_sample = (loss * mask).sum(dim=(1, 2)) / (mask.sum(dim=(1, 2)) * loss.shape[-1]).clamp_min(1)
+        else:
+            per_sample = loss.mean(dim=(1, 2))
+        if reduction == "none":
+            return per_sample
+        if reduction != "mean":
+            raise ValueError(f"reduction={reduction!r}; expected 'mean' or 'none'")
+        if c.do_mask_loss_for_padding:
+            mask = (~batch[ACTION_IS_PAD]).unsqueeze(-1).to(loss.dtype)
+            return (loss * mask).sum() / (mask.sum() * loss.shape[-1]).clamp_min(1)
+        return loss.mean()
+
+
+def _fmt(shape: tuple) -> str:
+    return "(" + ", ".join(str(s) for s in shape) + ")"
+
+
+class LdpPolicy(PreTrainedPolicy):
+    """LDP policy: owns the observation / action queues around LdpModel and its EMA copy.
+
+    Training updates `model`; `update()` (called by lerobot-train after every optimizer step)
+    moves `ema_model` towards it. Sampling always uses the EMA weights when use_ema is set, and
+    both are saved in the checkpoint (so training resumes exactly and evaluation uses EMA).
+    """
+
+    config_class = LdpConfig
+    name = "ldp"
+
+    def __init__(self, config: LdpConfig, **kwargs):
+        super().__init__(config)
+        config.validate_features()
+        self.config = config
+        self.model = LdpModel(config)
+        if config.use_ema:
+            # A second LdpModel rather than deepcopy: both must share the one config object, so that
+            # inference settings changed on policy.config (omega, sampler, steps) reach the EMA model.
+            self.ema_model = LdpModel(config)
+            self.ema_model.load_state_dict(self.model.state_dict())
+            self.ema_model.requires_grad_(False)
+            self.register_buffer("ema_step", torch.zeros((), dtype=torch.long))
+        else:
+            self.ema_model = None
+        self._queues: dict[str, deque] = {}
+        self.reset()
+
+    @property
+    def sampling_model(self) -> LdpModel:
+        return self.ema_model if self.ema_model is not None else self.model
+
+    def get_optim_params(self):
+        return self.model.parameters()
+
+    def reset(self):
+        """Clear the observation and action queues; call on env.reset()."""
+        n = self.config.n_obs_steps
+        self._queues = {key: deque(maxlen=n) for key in self.config.required_inputs()}
+        self._queues[ACTION] = deque(maxlen=self.config.n_action_steps)
+
+    # ----- EMA -----
+    def ema_decay(self, step: int) -> float:
+        """Diffusion Policy's EMA warm-up: 1 - (1 + step / inv_gamma) ** -power, clamped."""
+        c = self.config
+        step = max(0, step - c.ema_update_after_step - 1)
+        if step <= 0:
+            return 0.0
+        decay = 1 - (1 + step / c.ema_inv_gamma) ** -c.ema_power
+        return max(c.ema_min_decay, min(decay, c.ema_max_decay))
+
+    @torch.no_grad()
+    def update(self) -> None:
+        if self.ema_model is None:
+            return
+        self.ema_step += 1
+        decay = self.ema_decay(int(self.ema_step))
+        ema_p = list(self.ema_model.parameters())
+        p = [q.detach().to(e.dtype) for q, e in zip(self.model.parameters(), ema_p, strict=True)]
+        torch._foreach_lerp_(ema_p, p, 1.0 - decay)
+        for eb, b in zip(self.ema_model.buffers(), self.model.buffers(), strict=True):
+            eb.copy_(b)
+
+    # ----- inference -----
+    @torch.no_grad()
+    def predict_action_chunk(
+        self, batch: dict[str, Tensor], noise: Tensor | None = None, generator: torch.Generator | None = None, **kw
+    ) -> Tensor:
+        """(B, n_action_steps, A) normalised actions.
+
+        Online (queues filled by select_action): the queues' To latest observations.
+        Offline (queues empty): the batch must carry the To axis, e.g. (B, To, 3, 84, 84).
+        """
+        model = self.sampling_model
+        if any(len(q) > 0 for k, q in self._queues.items() if k != ACTION):
+            obs = {k: torch.stack(list(q), dim=1) for k, q in self._queues.items() if k != ACTION}
+        else:
+            obs = dict(batch)
+        model.check_batch(obs, with_time=True)
+        return model.generate_actions(obs, noise=noise, generator=generator, **kw)
+
+    @torch.no_grad()
+    def select_action(
+        self, batch: dict[str, Tensor], noise: Tensor | None = None, generator: torch.Generator | None = None
+    ) -> Tensor:
+        """One action (B, A) per call; plans a T-step chunk every n_action_steps calls and executes
+        its steps To-1 .. To-1+Ta-1 (the step of the current observation onwards), as Diffusion Policy."""
+        batch = {k: v for k, v in batch.items() if k != ACTION}
+        self.sampling_model.check_batch(batch, with_time=False)
+        self._queues = populate_queues(self._queues, batch)
+        if len(self._queues[ACTION]) == 0:
+            actions = self.predict_action_chunk(batch, noise=noise, generator=generator)
+            self._queues[ACTION].extend(actions.transpose(0, 1))
+        return self._queues[ACTION].popleft()
+
+    # ----- training -----
+    def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict | None]:
+        self.model.check_batch(batch, with_time=True, need_action=True)
+        loss = self.model.compute_loss(batch, reduction=reduction)
+        return loss, None
+
+    # ----- hub -----
+    def _save_pretrained(self, save_directory, state_dict=None) -> None:
+        """Config and weights as lerobot writes them, plus a README.md model card, so that every
+        checkpoint folder (and `push_to_hub`) says what it is. lerobot-train's final push
+        replaces the card by one that also carries the training run's details."""
+        super()._save_pretrained(save_directory, state_dict=state_dict)
+        card = self.generate_model_card(None, self.config.type, self.config.license, self.config.tags)
+        card.save(str(save_directory / "README.md"))
+
+    def generate_model_card(self, dataset_repo_id, model_type, license, tags, cfg=None, dataset_meta=None):
+        from .model_card import make_model_card
+
+        return make_model_card(self, dataset_repo_id, license, tags, cfg=cfg, dataset_meta=dataset_meta)
+
+    def num_parameters(self) -> dict[str, int]:
+        m = self.model
+        count = lambda mod: sum(p.numel() for p in mod.parameters()) if mod is not None else 0  # noqa: E731
+        return {
+            "unet": count(m.unet),
+            "costmap_encoder": count(getattr(m, "costmap_encoder", None)),
+            "total_trainable": count(m),
+        }
+
+
+__all__ = ["LdpModel", "LdpPolicy", "PolicyFeature", "ResNetCostmapEncoder", "SmallCostmapEncoder"]
