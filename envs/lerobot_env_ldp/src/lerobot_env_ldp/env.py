@@ -6,6 +6,8 @@ raise ValueError. One step lasts dt = 0.4 s.
 
 reset(seed=k) plays episode k of the env's split (the seed is the episode index), so a
 seed always gives the same episode; options={"episode_index": k} does the same explicitly.
+options={"layout": {"obstacles": [...], "start": (x, y, yaw), "goal": (x, y),
+"pedestrians": [...], "walled": bool}} plays a hand-made layout (see sim/scenarios.py).
 """
 
 from __future__ import annotations
@@ -25,11 +27,13 @@ from .sim.params import SimParams
 from .sim.pedestrians import Crowd
 from .sim.planning import resample
 from .sim.robot import Robot, bicycle_step
-from .sim.scenarios import check_scenario, check_split, make_episode
+from .sim.scenarios import check_scenario, check_split, custom_episode, make_episode
 from .sim.sensors import CostmapSensor
 from .sim.world import World
 
-RESET_OPTIONS = ("episode_index",)
+RESET_OPTIONS = ("episode_index", "layout")
+# Options that wrappers of other libraries pass through and that mean nothing here.
+FOREIGN_RESET_OPTIONS = ("lerobot_new_rollout",)
 
 
 class LDPNavEnv(gym.Env):
@@ -65,7 +69,7 @@ class LDPNavEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = dict(options or {})
-        unknown = sorted(set(options) - set(RESET_OPTIONS))
+        unknown = sorted(set(options) - set(RESET_OPTIONS) - set(FOREIGN_RESET_OPTIONS))
         if unknown:
             raise ValueError(f"unknown reset option(s) {unknown}; valid options: {list(RESET_OPTIONS)}")
         if "episode_index" in options:
@@ -75,7 +79,11 @@ class LDPNavEnv(gym.Env):
         else:
             index = int(self.np_random.integers(0, 2**31 - 1))
         p = self.params
-        ep = self.episode = make_episode(self.scenario, self.split, index, p)
+        if "layout" in options:
+            ep = custom_episode(p, **options["layout"])
+        else:
+            ep = make_episode(self.scenario, self.split, index, p)
+        self.episode = ep
         self.robot = Robot(ep.world.space, p.robot_length, p.robot_width)
         self.robot.set_pose(ep.start)
         self.crowd = Crowd(

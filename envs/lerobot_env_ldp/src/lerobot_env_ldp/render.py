@@ -1,5 +1,6 @@
 """Top-down RGB view of the env, drawn with Pillow: obstacles, pedestrians with short
-trails, robot footprint and heading, goal, global path, and the costmap inset."""
+trails, robot footprint and heading, trajectory, goal, global path, and the costmap inset
+to the right of the world (heading up, as the policy sees it)."""
 
 from __future__ import annotations
 
@@ -16,7 +17,9 @@ def render_frame(env) -> np.ndarray:
     p = env.params
     ep = env.episode
     size = int(p.world_size * PX_PER_M)
-    img = Image.new("RGB", (size, size), (245, 245, 240))
+    img = Image.new("RGB", (size + INSET + 8, size), (255, 255, 255))
+    d0 = ImageDraw.Draw(img)
+    d0.rectangle([0, 0, size - 1, size - 1], fill=(245, 245, 240))
     d = ImageDraw.Draw(img)
 
     def px(pt):
@@ -48,6 +51,6 @@ def render_frame(env) -> np.ndarray:
 
     costmap = env.sensor.costmap(env.last_ranges)
     inset = Image.fromarray(costmap).resize((INSET, INSET), Image.NEAREST)
-    img.paste(inset, (size - INSET - 4, 4))
-    d.rectangle([size - INSET - 5, 3, size - 3, INSET + 4], outline=(0, 0, 200))
+    img.paste(inset, (size + 4, 4))
+    d.rectangle([size + 3, 3, size + INSET + 4, INSET + 4], outline=(0, 0, 200))
     return np.asarray(img)

@@ -174,3 +174,25 @@ def make_episode(scenario: str, split: str, index: int, params: SimParams) -> Ep
             continue
         return Episode(scenario, split, int(index), world, planner, start_pose, goal, peds, path, attempt)
     raise RuntimeError(f"could not draw a feasible {scenario} episode ({split} #{index}) in {MAX_ATTEMPTS} attempts")
+
+
+def custom_episode(
+    params: SimParams,
+    obstacles: list[Obstacle],
+    start: tuple[float, float, float],
+    goal: tuple[float, float],
+    pedestrians: list[PedestrianSpec] = (),
+    walled: bool = False,
+) -> Episode:
+    """An episode from a hand-made layout (tests, demos, user scenarios); no feasibility
+    check, so shortest_path may be a straight line when A* finds no path."""
+    if walled:
+        obstacles = outer_walls(params.world_size, params.wall_thickness) + list(obstacles)
+    world = World(list(obstacles), params.world_size)
+    planner = GlobalPlanner(world, params.grid_resolution, params.inflation, params.ped_radius)
+    start = np.asarray(start, dtype=np.float64)
+    goal = np.asarray(goal, dtype=np.float64)
+    path = planner.plan(start[:2], goal)
+    if path is None:
+        path = np.stack([start[:2], goal])
+    return Episode("custom", "test", 0, world, planner, start, goal, list(pedestrians), path, 1)
