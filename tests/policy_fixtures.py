@@ -94,3 +94,21 @@ def build_ldp_dataset(
     env.close()
     ds.finalize()
     return ds
+
+
+def build_ldp_dataset_in_subprocess(root: Path, env: dict[str, str], timeout: int = 180, **kwargs) -> None:
+    """build_ldp_dataset in a fresh interpreter, so that HF_HOME (read by `datasets` at import)
+    really is the caller's one and no cache lands in the user's home."""
+    import json
+    import subprocess
+    import sys
+
+    code = (
+        "import json, sys; from pathlib import Path; sys.path.insert(0, sys.argv[1]);"
+        "from policy_fixtures import build_ldp_dataset;"
+        "build_ldp_dataset(Path(sys.argv[2]), **json.loads(sys.argv[3]))"
+    )
+    args = [sys.executable, "-c", code, str(Path(__file__).parent), str(root), json.dumps(kwargs)]
+    proc = subprocess.run(args, env=env, capture_output=True, text=True, timeout=timeout)
+    if proc.returncode != 0:
+        raise RuntimeError(f"building the test dataset failed ({proc.returncode}):\n{proc.stderr[-4000:]}")
