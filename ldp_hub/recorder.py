@@ -1,0 +1,86 @@
+"""Play one expert episode and keep exactly what the env returned, frame by frame.
+
+The recorder never builds an observation itself: it stores the env's own observation
+(lerobot_env_ldp/observation.py), so the dataset and the env cannot disagree. Frame t holds
+the observation before step t, the action taken, and next.reward / next.done / next.success
+of that step (LeRobot's convention), so an episode of n steps has n frames.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+import numpy as np
+
+import lerobot_env_ldp  # noqa: F401  (registers the gym ids)
+from lerobot_env_ldp import GYM_IDS
+
+from .experts import make_expert
+
+OUTCOMES = ("success", "collision", "stuck")
+
+
+@dataclass
+class EpisodeRecord:
+    scenario: str
+    preference: str
+    episode_index: int  # train-split episode index (the env seed)
+    outcome: str
+    elapsed_time: float
+    path_length: float
+    shortest_path_length: float
+    frames: dict[str, np.ndarray] = field(default_factory=dict)  # None when not recorded
+
+    @property
+    def length(self) -> int:
+        return int(round(self.elapsed_time / 0.4))
+
+    @property
+    def spl(self) -> float:
+        ok = self.outcome == "success"
+        return float(ok) * self.shortest_path_length / max(self.path_length, self.shortest_path_length, 1e-9)
+
+
+def make_env(scenario: str, split: str = "train", **sim_options) -> gym.Env:
+    if scenario not in GYM_IDS:
+        raise ValueError(f"unknown scenario {scenario!r}; valid scenarios: {sorted(GYM_IDS)}")
+    return gym.make(GYM_IDS[scenario], split=split, disable_env_checker=True, **sim_options)
+
+
+def run_episode(env: gym.Env, expert, scenario: str, preference: str, episode_index: int,
+                record: bool = True) -> EpisodeRecord:
+    """Play episode `episode_index` of the env's split with the expert (seeded by it)."""
+    obs, info = env.reset(seed=int(episode_index))
+    base = env.unwrapped
+    expert.reset(base.privileged(), seed=int(episode_index))
+    costmaps, states, paths, actions, rewards, dones, successes = [], [], [], [], [], [], []
+    while True:
+        action = np.asarray(expert.act(obs, info, base.privileged()), dtype=np.float32)
+        if record:
+            costmaps.append(obs["pixels"]["costmap"][..., 0])  # the 3 channels are equal
+            states.append(obs["agent_pos"])
+            paths.append(obs["environment_state"])
+            actions.append(action)
+        obs, reward, terminated, truncated, info = env.step(action)
+        done = terminated or truncated
+        if record:
+            rewards.append(reward)
+            dones.append(done)
+            successes.append(bool(info["is_success"]))
+        if done:
+            break
+    outcome = "success" if info["is_success"] else "collision" if info["is_collision"] else "stuck"
+    frames = {}
+    if record:
+        frames = {
+            "costmap": np.stack(costmaps).astype(np.uint8),
+            "state": np.stack(states).astype(np.float32),
+            "path": np.stack(paths).astype(np.float32),
+            "action": np.stack(actions).astype(np.float32),
+            "reward": np.asarray(rewards, dtype=np.float32),
+            "done": np.asarray(dones, dtype=bool),
+            "success": np.asarray(successes, dtype=bool),
+        }
+    return EpisodeRecord(scenario, preference, int(episode_index), outcome, float(info["elapsed_time"]),
+                         float(info["path_length"]), float(info["shortest_path_length"]), frames)
