@@ -1,0 +1,268 @@
+"""`ldp-hub benchmark`: evaluate policies with the paper's metrics on fixed test seeds.
+
+Every (policy, scenario) job runs the same seeds (first_seed .. first_seed + episodes - 1 of
+the split) in waves of `batch_size` envs stepped together, so a LeRobot policy plans for the
+whole wave in one batched call. Jobs fan out over `workers` processes. Outputs, in
+output_dir: table.md (the paper's format, 95% intervals), results.json (metrics, planning
+times, sampler settings, seeds, versions, wall times), episodes.csv, bar_<metric>.png,
+overlay_<scenario>.png (every policy's trajectory on one episode) and GIFs of the chosen
+episodes.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import os
+import platform
+import re
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from importlib import metadata
+from pathlib import Path
+
+import draccus
+import numpy as np
+from tqdm import tqdm
+
+from lerobot_env_ldp import GYM_IDS, SCENARIOS
+from lerobot_env_ldp.sim.scenarios import check_scenario, check_split
+
+from .metrics import EpisodeResult, markdown_table, outcome_of, spl_terms, summarize
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class BenchmarkConfig:
+    policies: list[str] = field(default_factory=lambda: ["pure_pursuit"])
+    scenarios: list[str] = field(default_factory=lambda: list(SCENARIOS))
+    episodes: int = 100  # per scenario; the paper's protocol is 1000
+    split: str = "test"
+    first_seed: int = 0
+    batch_size: int = 25  # envs per wave (LeRobot policies plan for all of them at once)
+    workers: int = 1  # processes; each runs whole (policy, scenario) jobs
+    device: str = "cpu"
+    torch_threads: int = 1  # per worker
+    gif_seeds: list[int] = field(default_factory=lambda: [0])
+    overlay_seed: int = 0
+    output_dir: Path = Path("outputs/benchmark")
+
+    def validate(self) -> None:
+        if not self.policies:
+            raise ValueError("--policies is empty; give at least one policy spec")
+        for sc in self.scenarios:
+            check_scenario(sc)
+        check_split(self.split)
+        for name in ("episodes", "batch_size", "workers", "torch_threads"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"--{name} must be positive, got {getattr(self, name)}")
+        if self.first_seed < 0:
+            raise ValueError(f"--first_seed must be >= 0, got {self.first_seed}")
+
+
+@dataclass
+class JobResult:
+    policy: str
+    scenario: str
+    results: list[EpisodeResult]
+    plan_ms: list[float]
+    plan_batch: list[int]
+    settings: dict
+    trajectories: dict[int, list]  # seed -> [(x, y), ...] for the overlay
+    gifs: list[str]
+    wall_s: float
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9]+", "_", text).strip("_")[-60:]
+
+
+def run_job(spec: str, scenario: str, cfg: BenchmarkConfig, position: int = 0) -> JobResult:
+    import gymnasium as gym
+    import imageio.v2 as imageio
+    import torch
+    from lerobot.envs.utils import FreezeAfterEpisodeEnd
+
+    from .controllers import make_controller
+
+    torch.set_num_threads(cfg.torch_threads)
+    start = time.perf_counter()
+    controller = make_controller(spec, device=cfg.device)
+    seeds = list(range(cfg.first_seed, cfg.first_seed + cfg.episodes))
+    results, trajectories, gifs = [], {}, []
+    want_gif = set(cfg.gif_seeds)
+    bar = tqdm(total=len(seeds), desc=f"{spec[-30:]} / {scenario}", unit="ep", position=position, leave=False)
+    for w in range(0, len(seeds), cfg.batch_size):
+        wave = seeds[w : w + cfg.batch_size]
+        vec = gym.vector.SyncVectorEnv(
+            [lambda: FreezeAfterEpisodeEnd(gym.make(GYM_IDS[scenario], split=cfg.split, render_mode="rgb_array")) for _ in wave]
+        )
+        obs, info = vec.reset(seed=wave, options={"lerobot_new_rollout": True})
+        controller.reset(vec, wave)
+        done = np.zeros(len(wave), dtype=bool)
+        frames = {i: [vec.envs[i].render()] for i, s in enumerate(wave) if s in want_gif}
+        while not done.all():
+            action = np.asarray(controller.act(obs, info, vec), dtype=np.float32)
+            if not np.isfinite(action).all():
+                raise ValueError(f"policy {spec!r} produced a non-finite action {action[~np.isfinite(action).all(1)][0]}")
+            obs, _, term, trunc, info = vec.step(action)
+            for i in frames:
+                if not done[i]:
+                    frames[i].append(vec.envs[i].render())
+            for i in np.flatnonzero((term | trunc) & ~done):
+                done[i] = True
+                env = vec.envs[i].unwrapped
+                one = {k: info[k][i] for k in ("is_success", "is_collision", "is_stuck")}
+                results.append(EpisodeResult(scenario, wave[i], outcome_of(one), float(info["elapsed_time"][i]),
+                                             float(info["path_length"][i]), float(info["shortest_path_length"][i])))
+                if wave[i] == cfg.overlay_seed:
+                    trajectories[wave[i]] = [tuple(map(float, p)) for p in env.trajectory]
+                bar.update(1)
+        for i, fr in frames.items():
+            path = cfg.output_dir / f"gif_{_slug(spec)}_{scenario}_{wave[i]}.gif"
+            imageio.mimsave(path, fr, duration=100, loop=0)  # 4x real time
+            gifs.append(path.name)
+        vec.close()
+    bar.close()
+    results.sort(key=lambda r: r.seed)
+    return JobResult(spec, scenario, results, [1e3 * t for t in controller.plan_times], controller.plan_batch,
+                     controller.settings, trajectories, gifs, time.perf_counter() - start)
+
+
+def _versions() -> dict:
+    out = {"python": platform.python_version(), "machine": platform.machine()}
+    for dist in ("ldp_hub", "lerobot_env_ldp", "lerobot_policy_ldp", "lerobot", "torch", "numpy", "gymnasium", "pymunk", "pyrvo", "pyastar2d"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = None
+    return out
+
+
+def write_outputs(cfg: BenchmarkConfig, jobs: list[JobResult], wall_s: float) -> dict:
+    out = cfg.output_dir
+    summary: dict = {}
+    for j in jobs:
+        m = summarize(j.results)
+        plan = np.array(j.plan_ms)
+        batch = np.array(j.plan_batch) if j.plan_batch else np.ones(1)
+        m["plan_ms_median"] = float(np.median(plan)) if len(plan) else None
+        m["plan_ms_per_env_median"] = float(np.median(plan / batch)) if len(plan) else None
+        m["plans"] = len(plan)
+        m["wall_s"] = j.wall_s
+        m["settings"] = j.settings
+        summary.setdefault(j.policy, {})[j.scenario] = m
+    tables = []
+    for sc in cfg.scenarios:
+        rows = {p: summary[p][sc] for p in cfg.policies}
+        tables.append(f"### {sc}\n\n{markdown_table(rows, title='policy')}\n")
+    plan_lines = ["| policy | scenario | plan ms (batch, median) | plan ms per env | plans | wall s |", "|---|---|---|---|---|---|"]
+    for p in cfg.policies:
+        for sc in cfg.scenarios:
+            m = summary[p][sc]
+            fmt = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
+            plan_lines.append(f"| {p} | {sc} | {fmt(m['plan_ms_median'])} | {fmt(m['plan_ms_per_env_median'])} | {m['plans']} | {m['wall_s']:.1f} |")
+    header = (f"Split {cfg.split}, seeds {cfg.first_seed}..{cfg.first_seed + cfg.episodes - 1} per scenario, "
+              f"waves of {cfg.batch_size} envs. Rates: Wilson 95% intervals; time (successful episodes only) "
+              "and SPL (Anderson et al. 2018): bootstrap 95% intervals.\n")
+    (out / "table.md").write_text(header + "\n" + "\n".join(tables) + "\n### planning time and wall time\n\n" + "\n".join(plan_lines) + f"\n\nTotal wall time {wall_s:.1f} s.\n")
+    with open(out / "episodes.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["policy", "scenario", "seed", "outcome", "time_s", "path_length_m", "shortest_path_length_m", "spl"])
+        for j in jobs:
+            for r, s in zip(j.results, spl_terms(j.results)):
+                w.writerow([j.policy, r.scenario, r.seed, r.outcome, r.time, r.path_length, r.shortest_path_length, s])
+    payload = {"config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()},
+               "seeds": list(range(cfg.first_seed, cfg.first_seed + cfg.episodes)),
+               "versions": _versions(), "wall_s": wall_s, "results": summary,
+               "gifs": sorted(g for j in jobs for g in j.gifs)}
+    (out / "results.json").write_text(json.dumps(payload, indent=2))
+    _plot_bars(cfg, summary, out)
+    _plot_overlays(cfg, jobs, out)
+    return summary
+
+
+def _plot_bars(cfg, summary, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    metrics = {"success": "success rate", "collision": "collision rate", "stuck": "stuck rate", "time": "time (s), successes", "spl": "SPL"}
+    x = np.arange(len(cfg.scenarios))
+    width = 0.8 / len(cfg.policies)
+    for key, label in metrics.items():
+        fig, ax = plt.subplots(figsize=(1.8 + 1.6 * len(cfg.scenarios), 3.2))
+        for k, p in enumerate(cfg.policies):
+            vals = np.array([summary[p][sc][key] for sc in cfg.scenarios], dtype=float)
+            ci = np.array([summary[p][sc][f"{key}_ci"] for sc in cfg.scenarios], dtype=float)
+            err = np.abs(np.stack([vals - ci[:, 0], ci[:, 1] - vals]))
+            ax.bar(x + (k - (len(cfg.policies) - 1) / 2) * width, np.nan_to_num(vals), width, yerr=np.nan_to_num(err), capsize=3, label=p[-40:])
+        ax.set_xticks(x, cfg.scenarios)
+        ax.set_ylabel(label)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out / f"bar_{key}.png", dpi=110)
+        plt.close(fig)
+
+
+def _plot_overlays(cfg, jobs, out: Path) -> None:
+    from PIL import Image, ImageDraw
+
+    import gymnasium as gym
+
+    colours = [(220, 40, 40), (30, 120, 220), (30, 160, 60), (200, 120, 0), (140, 60, 200), (0, 160, 160)]
+    for sc in cfg.scenarios:
+        env = gym.make(GYM_IDS[sc], split=cfg.split, render_mode="rgb_array")
+        env.reset(seed=cfg.overlay_seed)
+        img = Image.fromarray(env.render())
+        d = ImageDraw.Draw(img)
+        size = env.unwrapped.params.world_size * 30
+        for k, j in enumerate(x for x in jobs if x.scenario == sc):
+            traj = j.trajectories.get(cfg.overlay_seed)
+            if traj and len(traj) > 1:
+                d.line([(px * 30, size - py * 30) for px, py in traj], fill=colours[k % len(colours)], width=3)
+                d.text((6, 6 + 14 * k), j.policy[-40:], fill=colours[k % len(colours)])
+        img.save(out / f"overlay_{sc}.png")
+        env.close()
+
+
+def _run_job_args(args):
+    return run_job(*args)
+
+
+def run(cfg: BenchmarkConfig) -> dict:
+    cfg.validate()
+    from .controllers import make_controller
+
+    for spec in cfg.policies:  # fail fast on a bad spec, before any episode runs
+        make_controller(spec, device=cfg.device)
+    cfg.output_dir.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    jobs_args = [(p, sc, cfg, k % max(cfg.workers, 1)) for k, (p, sc) in enumerate((p, sc) for p in cfg.policies for sc in cfg.scenarios)]
+    if cfg.workers == 1:
+        jobs = [run_job(*a) for a in jobs_args]
+    else:
+        os.environ.setdefault("OMP_NUM_THREADS", str(cfg.torch_threads))
+        import multiprocessing as mp
+
+        with ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("forkserver")) as pool:
+            jobs = list(pool.map(_run_job_args, jobs_args))
+    wall = time.perf_counter() - start
+    summary = write_outputs(cfg, jobs, wall)
+    print((cfg.output_dir / "table.md").read_text())
+    print(f"outputs in {cfg.output_dir.resolve()}")
+    return summary
+
+
+def main(argv: list[str]) -> int:
+    cfg = draccus.parse(BenchmarkConfig, args=argv)
+    try:
+        run(cfg)
+    except ValueError as err:
+        print(f"ldp-hub benchmark: {err}")
+        return 2
+    return 0

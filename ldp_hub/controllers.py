@@ -1,0 +1,180 @@
+"""Batched controllers for the benchmark: anything that drives a SyncVectorEnv.
+
+A policy spec (the benchmark's --policies entries) names one of:
+    pure_pursuit                  the reference controller
+    expert:<preference>           the privileged MPPI expert, preference local or global
+    <folder or Hub id>[@k=v,...]  a LeRobot checkpoint (any policy type whose plugin is
+                                  installed), with optional config overrides, e.g.
+                                  ldp_hub/pretrained/ldp@sampler=DDIM,num_inference_steps=10
+"""
+
+from __future__ import annotations
+
+import ast
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+class BatchController:
+    """Drives all envs of a vector env; records the time of every planning call."""
+
+    label: str
+    settings: dict
+
+    def __init__(self):
+        self.plan_times: list[float] = []  # seconds per planning call (the whole batch)
+        self.plan_batch: list[int] = []
+
+    def reset(self, vec, seeds) -> None: ...
+
+    def act(self, obs: dict, info: dict, vec) -> np.ndarray: ...
+
+    def _timed(self, fn, batch: int):
+        t0 = time.perf_counter()
+        out = fn()
+        self.plan_times.append(time.perf_counter() - t0)
+        self.plan_batch.append(batch)
+        return out
+
+
+class PurePursuitController(BatchController):
+    def __init__(self):
+        super().__init__()
+        from .experts.pure_pursuit import PurePursuit
+
+        self.inner = PurePursuit()
+        self.label = "pure_pursuit"
+        self.settings = {"kind": "reference controller", "lookahead_m": self.inner.lookahead}
+
+    def reset(self, vec, seeds):
+        self.inner.reset()
+
+    def act(self, obs, info, vec):
+        return self._timed(lambda: self.inner.act(obs, info), len(obs["agent_pos"]))
+
+
+class ExpertController(BatchController):
+    """One privileged expert per env; it reads each env's true state."""
+
+    def __init__(self, preference: str):
+        super().__init__()
+        from .experts import make_expert
+
+        self.preference = preference
+        self.experts = []
+        self._make = lambda: make_expert("mppi", preference)
+        self._make()  # validates the preference now
+        self.label = f"expert:{preference}"
+        self.settings = {"kind": "MPPI expert", "preference": preference}
+
+    def reset(self, vec, seeds):
+        self.experts = [self._make() for _ in seeds]
+        for e, env, seed in zip(self.experts, vec.envs, seeds):
+            e.reset(env.unwrapped.privileged(), int(seed))
+
+    def act(self, obs, info, vec):
+        def plan():
+            out = []
+            for i, (e, env) in enumerate(zip(self.experts, vec.envs)):
+                o = {"pixels": {"costmap": obs["pixels"]["costmap"][i]}, "agent_pos": obs["agent_pos"][i],
+                     "environment_state": obs["environment_state"][i]}
+                inf = {k: v[i] for k, v in info.items() if not k.startswith("_") and isinstance(v, np.ndarray)}
+                out.append(e.act(o, inf, env.unwrapped.privileged()))
+            return np.stack(out)
+
+        return self._timed(plan, len(self.experts))
+
+
+def _parse_overrides(text: str) -> dict:
+    out = {}
+    for item in filter(None, text.split(",")):
+        if "=" not in item:
+            raise ValueError(f"bad override {item!r} in a policy spec; expected key=value")
+        k, v = item.split("=", 1)
+        try:
+            out[k.strip()] = ast.literal_eval(v.strip())
+        except (ValueError, SyntaxError):
+            out[k.strip()] = v.strip()
+    return out
+
+
+class LeRobotController(BatchController):
+    """A LeRobot checkpoint, run exactly as lerobot-eval runs it."""
+
+    def __init__(self, spec: str, device: str = "cpu"):
+        super().__init__()
+        import torch
+        from lerobot.configs.policies import PreTrainedConfig
+        from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+        from lerobot.utils.import_utils import register_third_party_plugins
+
+        register_third_party_plugins()
+        path, _, override_text = spec.partition("@")
+        overrides = _parse_overrides(override_text)
+        try:
+            cfg = PreTrainedConfig.from_pretrained(path)
+        except Exception as err:  # noqa: BLE001 - lerobot/hf raise many kinds
+            raise ValueError(
+                f"cannot load a LeRobot policy from {path!r}: not a checkpoint folder, and not a Hub id "
+                f"that resolves offline or online ({type(err).__name__}: {err})"
+            ) from err
+        for k, v in overrides.items():
+            if not hasattr(cfg, k):
+                raise ValueError(f"policy {cfg.type!r} has no config field {k!r} (from spec {spec!r})")
+            setattr(cfg, k, v)
+        if overrides and hasattr(cfg, "__post_init__"):
+            cfg.__post_init__()
+        cfg.device = device
+        try:
+            policy_cls = get_policy_class(cfg.type)
+        except Exception as err:  # noqa: BLE001
+            raise ValueError(f"policy type {cfg.type!r} of {path!r} is not available: is its plugin installed? ({err})") from err
+        self.policy = policy_cls.from_pretrained(path, config=cfg)
+        self.policy.eval()
+        self.pre, self.post = make_pre_post_processors(cfg, pretrained_path=path)
+        self.torch = torch
+        self.label = spec
+        keys = ("type", "sampler", "noise_scheduler_type", "num_inference_steps", "num_train_timesteps",
+                "guidance_scale", "sample_scale", "n_obs_steps", "horizon", "n_action_steps", "unet_size")
+        self.settings = {k: getattr(cfg, k) for k in keys if hasattr(cfg, k)}
+        self.settings["path"] = path
+
+    def reset(self, vec, seeds):
+        self.policy.reset()
+
+    def _queue_empty(self) -> bool:
+        queues = getattr(self.policy, "_queues", None)
+        if not queues or "action" not in queues:
+            return True
+        return len(queues["action"]) == 0
+
+    def act(self, obs, info, vec):
+        from lerobot.envs.utils import preprocess_observation
+
+        batch = preprocess_observation(obs)
+        batch["task"] = list(vec.call("task_description"))
+        batch = self.pre(batch)
+        planning = self._queue_empty()
+        t0 = time.perf_counter()
+        with self.torch.inference_mode():
+            action = self.policy.select_action(batch)
+        if planning:
+            self.plan_times.append(time.perf_counter() - t0)
+            self.plan_batch.append(len(obs["agent_pos"]))
+        return self.post(action).cpu().numpy()
+
+
+def make_controller(spec: str, device: str = "cpu") -> BatchController:
+    if spec == "pure_pursuit":
+        return PurePursuitController()
+    if spec.startswith("expert:"):
+        return ExpertController(spec.split(":", 1)[1])
+    path = spec.partition("@")[0]
+    if not Path(path).exists() and path.count("/") != 1:
+        raise ValueError(
+            f"unknown policy {spec!r}: expected 'pure_pursuit', 'expert:local', 'expert:global', "
+            "a LeRobot checkpoint folder, or a Hub id 'owner/name'"
+        )
+    return LeRobotController(spec, device=device)

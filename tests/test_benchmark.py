@@ -1,0 +1,63 @@
+"""The benchmark harness: outputs, reproducibility, bad input."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from ldp_hub import benchmark
+from ldp_hub.benchmark import BenchmarkConfig
+
+
+def config(tmp_path, **kw):
+    base = dict(policies=["pure_pursuit"], scenarios=["dynamic"], episodes=3, batch_size=2, gif_seeds=[1], overlay_seed=0, output_dir=tmp_path)
+    base.update(kw)
+    return BenchmarkConfig(**base)
+
+
+def test_same_seeds_give_the_same_table(tmp_path):
+    a = benchmark.run(config(tmp_path / "a"))
+    b = benchmark.run(config(tmp_path / "b"))
+    strip = lambda s: {k: v for k, v in s["pure_pursuit"]["dynamic"].items() if k not in ("wall_s", "plan_ms_median", "plan_ms_per_env_median")}  # noqa: E731
+    assert strip(a) == strip(b)
+    csv_a = (tmp_path / "a" / "episodes.csv").read_text()
+    assert csv_a == (tmp_path / "b" / "episodes.csv").read_text() and csv_a.count("\n") == 4
+
+
+@pytest.mark.slow
+def test_two_policy_comparison_writes_every_output(tmp_path):
+    cfg = config(tmp_path, policies=["pure_pursuit", "expert:global"], scenarios=["static", "maze"], episodes=2)
+    benchmark.run(cfg)
+    names = {p.name for p in tmp_path.iterdir()}
+    expected = {"table.md", "results.json", "episodes.csv", "overlay_static.png", "overlay_maze.png"}
+    expected |= {f"bar_{m}.png" for m in ("success", "collision", "stuck", "time", "spl")}
+    expected |= {f"gif_{p}_{sc}_1.gif" for p in ("pure_pursuit", "expert_global") for sc in ("static", "maze")}
+    assert expected <= names
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert set(data["results"]) == {"pure_pursuit", "expert:global"}
+    assert data["seeds"] == [0, 1] and data["versions"]["lerobot"] == "0.6.1"
+    table = (tmp_path / "table.md").read_text()
+    assert "### static" in table and "| expert:global |" in table
+
+
+@pytest.mark.parametrize(
+    "kw, message",
+    [
+        (dict(policies=["no/such/thing/here"]), "unknown policy"),
+        (dict(policies=["nobody/none"]), "cannot load a LeRobot policy"),
+        (dict(scenarios=["forest"]), "unknown scenario 'forest'"),
+        (dict(episodes=0), "--episodes must be positive"),
+        (dict(policies=["expert:lazy"]), "unknown preference 'lazy'"),
+    ],
+)
+def test_bad_input_is_refused_before_any_episode(tmp_path, kw, message, monkeypatch):
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    with pytest.raises(ValueError, match=message):
+        benchmark.run(config(tmp_path, **kw))
+    assert not (tmp_path / "table.md").exists()
+
+
+def test_cli_exit_code_on_bad_input(tmp_path, capsys):
+    assert benchmark.main(["--scenarios=[forest]", f"--output_dir={tmp_path}"]) == 2
+    assert "unknown scenario" in capsys.readouterr().out

@@ -1,0 +1,57 @@
+"""The paper's metrics on hand-made episodes."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ldp_hub.metrics import EpisodeResult, bootstrap_mean, markdown_table, spl_terms, summarize, wilson
+
+
+def ep(outcome, time=10.0, p=10.0, l=8.0, seed=0):
+    return EpisodeResult("static", seed, outcome, time, p, l)
+
+
+def test_spl_is_anderson_et_al():
+    results = [ep("success", p=10.0, l=8.0), ep("success", p=5.0, l=8.0), ep("collision", p=2.0, l=8.0), ep("stuck", p=30, l=8)]
+    np.testing.assert_allclose(spl_terms(results), [0.8, 1.0, 0.0, 0.0])
+    assert summarize(results)["spl"] == pytest.approx(0.45)
+
+
+def test_time_is_over_successes_only_and_rates_sum_to_one():
+    results = [ep("success", time=10), ep("success", time=20), ep("collision", time=2), ep("stuck", time=80)]
+    m = summarize(results)
+    assert m["time"] == pytest.approx(15.0)
+    assert m["success"] + m["collision"] + m["stuck"] == pytest.approx(1.0)
+    assert (m["success"], m["collision"], m["stuck"]) == (0.5, 0.25, 0.25)
+    assert math.isnan(summarize([ep("stuck")])["time"])
+
+
+def test_wilson_bounds():
+    lo, hi = wilson(95, 100)
+    assert lo == pytest.approx(0.8883, abs=1e-3) and hi == pytest.approx(0.9785, abs=1e-3)
+    assert wilson(0, 10)[0] == 0.0 and wilson(10, 10)[1] == pytest.approx(1.0)
+    lo, hi = wilson(5, 10)
+    assert lo < 0.5 < hi
+
+
+def test_bootstrap_interval_brackets_the_mean_and_is_reproducible():
+    values = np.random.default_rng(1).normal(20, 3, 200)
+    lo, hi = bootstrap_mean(values)
+    assert lo < values.mean() < hi and hi - lo < 1.5
+    assert bootstrap_mean(values) == (lo, hi)
+
+
+def test_bad_outcome_and_empty_input():
+    with pytest.raises(ValueError, match="outcome must be one of"):
+        ep("crashed")
+    with pytest.raises(ValueError, match="no episodes"):
+        summarize([])
+
+
+def test_markdown_table_has_the_paper_columns():
+    table = markdown_table({"LDP": summarize([ep("success"), ep("collision")])})
+    assert table.splitlines()[0].startswith("| method | Succ (%) | Coll (%) | Stuck (%) | Time (s) | SPL")
+    assert "| LDP | 50.0 [" in table
