@@ -411,3 +411,25 @@ def test_resnet18_encoder_option_builds_and_runs():
     assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in policy.model.costmap_encoder.modules())
     chunk = policy.predict_action_chunk(obs_batch(1), generator=torch.Generator().manual_seed(0))
     assert chunk.shape == (1, 4, 2) and torch.isfinite(chunk).all()
+
+
+def test_gemm_conv1d_matches_torch_conv1d():
+    from lerobot_policy_ldp.modeling_ldp import GemmConv1d
+
+    torch.manual_seed(0)
+    for k, stride, pad, length in [(5, 1, 2, 8), (3, 2, 1, 8), (1, 1, 0, 4), (5, 1, 2, 2)]:
+        ref = torch.nn.Conv1d(16, 24, k, stride, pad).eval()
+        fast = GemmConv1d(16, 24, k, stride, pad).eval()
+        fast.load_state_dict(ref.state_dict())
+        x = torch.randn(3, 16, length)
+        with torch.no_grad():
+            torch.testing.assert_close(fast(x), ref(x), atol=1e-5, rtol=1e-5)
+    # the policy's U-Net gives the same prediction with and without it
+    a, b = make_policy(seed=1, cpu_gemm_conv=True), make_policy(seed=1, cpu_gemm_conv=False)
+    assert any(isinstance(m, GemmConv1d) for m in a.sampling_model.unet.modules())
+    assert not any(isinstance(m, GemmConv1d) for m in b.sampling_model.unet.modules())
+    x, t, c = torch.randn(2, 8, 2), torch.tensor([3, 70]), torch.randn(2, a.sampling_model.global_cond_dim)
+    with torch.no_grad():
+        torch.testing.assert_close(
+            a.sampling_model.unet(x, t, global_cond=c), b.sampling_model.unet(x, t, global_cond=c), atol=1e-5, rtol=1e-5
+        )

@@ -36,6 +36,39 @@ from .configuration_ldp import LdpConfig
 ACTION_IS_PAD = "action_is_pad"
 
 
+class GemmConv1d(nn.Conv1d):
+    """nn.Conv1d computed as unfold + one matmul (same weights, same result to float rounding).
+
+    On the CPU, torch runs a Conv1d on these short sequences (T = 8, 4, 2) through its generic
+    im2col path with a fixed cost of about 0.1-0.2 ms per layer, which dominates a U-Net call at
+    batch 1; one matmul over the unfolded input is 2-3x faster for the whole U-Net there.
+    Used at inference only (training keeps torch's kernel).
+    """
+
+    def _conv_forward(self, x: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
+        if self.training or self.groups != 1 or self.dilation[0] != 1 or self.padding_mode != "zeros":
+            return super()._conv_forward(x, weight, bias)
+        k, stride, pad = self.kernel_size[0], self.stride[0], self.padding[0]
+        if pad:
+            x = F.pad(x, (pad, pad))
+        cols = x.unfold(2, k, stride)  # (B, C, L_out, k)
+        cols = cols.permute(0, 2, 1, 3).reshape(x.shape[0], cols.shape[2], -1)  # (B, L_out, C*k)
+        y = torch.matmul(cols, weight.reshape(weight.shape[0], -1).t())
+        if bias is not None:
+            y = y + bias
+        return y.transpose(1, 2)
+
+
+def use_gemm_conv1d(module: nn.Module) -> int:
+    """Switch every plain nn.Conv1d in `module` to GemmConv1d in place (state dict unchanged)."""
+    n = 0
+    for m in module.modules():
+        if type(m) is nn.Conv1d:
+            m.__class__ = GemmConv1d
+            n += 1
+    return n
+
+
 def _groups(channels: int, preferred: int = 8) -> int:
     return preferred if channels % preferred == 0 else 1
 
@@ -119,6 +152,8 @@ class LdpModel(nn.Module):
         # Replaces the whole observation conditioning in the unconditional branch eps(A, k).
         self.null_cond = nn.Parameter(torch.zeros(self.global_cond_dim))
         self.unet = DiffusionConditionalUnet1d(config, global_cond_dim=self.global_cond_dim)
+        if config.cpu_gemm_conv:
+            use_gemm_conv1d(self.unet)
 
         sched_kwargs = dict(
             num_train_timesteps=config.num_train_timesteps,
@@ -206,16 +241,28 @@ class LdpModel(nn.Module):
         through the U-Net as one batch of 2B.
         """
         omega = self.config.guidance_scale if omega is None else omega
+        unet = self.denoiser()
         if omega == 1.0:
-            return self.unet(x, t, global_cond=cond)
+            return unet(x, t, global_cond=cond)
         null = self.null_conditioning(x.shape[0]).to(cond.dtype)
         if omega == 0.0:
-            return self.unet(x, t, global_cond=null)
+            return unet(x, t, global_cond=null)
         return self.two_branch_eps(x, t, cond, omega)
+
+    def denoiser(self) -> nn.Module:
+        """The U-Net, or at inference with config.compile_model its torch.compile'd version (built on
+        first use, one graph per batch shape; kept out of the module tree so the state dict is unchanged)."""
+        if not self.config.compile_model or self.training:
+            return self.unet
+        compiled = self.__dict__.get("_compiled_unet")
+        if compiled is None:
+            compiled = torch.compile(self.unet, mode=self.config.compile_mode, dynamic=False)
+            self.__dict__["_compiled_unet"] = compiled
+        return compiled
 
     def two_branch_eps(self, x: Tensor, t: Tensor, cond: Tensor, omega: float) -> Tensor:
         null = self.null_conditioning(x.shape[0]).to(cond.dtype)
-        out = self.unet(torch.cat([x, x]), torch.cat([t, t]), global_cond=torch.cat([cond, null]))
+        out = self.denoiser()(torch.cat([x, x]), torch.cat([t, t]), global_cond=torch.cat([cond, null]))
         eps_cond, eps_uncond = out.chunk(2)
         return eps_uncond + omega * (eps_cond - eps_uncond)
 
