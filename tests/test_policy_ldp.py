@@ -433,3 +433,12 @@ def test_gemm_conv1d_matches_torch_conv1d():
         torch.testing.assert_close(
             a.sampling_model.unet(x, t, global_cond=c), b.sampling_model.unet(x, t, global_cond=c), atol=1e-5, rtol=1e-5
         )
+
+
+def test_checkpoint_without_ema_loads_into_an_ema_policy(tmp_path):
+    plain = make_policy(seed=3, use_ema=False)
+    plain.save_pretrained(tmp_path / "no_ema")
+    loaded = LdpPolicy.from_pretrained(tmp_path / "no_ema", cli_overrides=["--use_ema=true"])
+    assert loaded.ema_model is not None
+    for (k, v), (_, w) in zip(plain.model.state_dict().items(), loaded.ema_model.state_dict().items(), strict=True):
+        assert torch.equal(v, w), k

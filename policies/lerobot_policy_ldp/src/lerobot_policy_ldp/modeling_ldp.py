@@ -474,6 +474,19 @@ class LdpPolicy(PreTrainedPolicy):
         return loss, None
 
     # ----- hub -----
+    @classmethod
+    def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
+        """lerobot's loading, plus: a checkpoint saved without EMA weights (use_ema=false) loaded
+        with use_ema=true starts its EMA from the loaded weights instead of a random init."""
+        from safetensors import safe_open
+
+        with safe_open(model_file, "pt") as f:
+            has_ema = any(k.startswith("ema_model.") for k in f.keys())
+        model = super()._load_as_safetensor(model, model_file, map_location, strict)
+        if model.ema_model is not None and not has_ema:
+            model.ema_model.load_state_dict(model.model.state_dict())
+        return model
+
     def _save_pretrained(self, save_directory, state_dict=None) -> None:
         """Config and weights as lerobot writes them, plus a README.md model card, so that every
         checkpoint folder (and `push_to_hub`) says what it is. lerobot-train's final push
