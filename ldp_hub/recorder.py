@@ -58,7 +58,7 @@ def run_episode(env: gym.Env, expert, scenario: str, preference: str, episode_in
     while True:
         action = np.asarray(expert.act(obs, info, base.privileged()), dtype=np.float32)
         if record:
-            costmaps.append(obs["pixels"]["costmap"][..., 0])  # the 3 channels are equal
+            costmaps.append(obs["pixels"]["costmap"])
             states.append(obs["agent_pos"])
             paths.append(obs["environment_state"])
             actions.append(action)

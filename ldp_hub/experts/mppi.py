@@ -39,7 +39,7 @@ COLLISION_COST = 1e4
 class MPPIConfig:
     n_samples: int = 256
     horizon: int = 12  # steps of 0.4 s: 4.8 s look-ahead
-    iterations: int = 2  # MPPI updates per control step
+    iterations: int = 1  # MPPI updates per control step (2 did not raise success, see the issue note)
     temperature: float = 0.5
     noise_speed: float = 0.3  # m/s
     noise_steering: float = 0.4  # rad
