@@ -30,6 +30,7 @@ class PurePursuit:
     robot_length: float = 1.0
     robot_width: float = 0.7
     costmap_extent: float = 12.0
+    turn_weight: float = 1.0  # m per rad of bearing error when choosing a fallback command
 
     name = "pure_pursuit"
 
@@ -114,8 +115,12 @@ class PurePursuit:
             first_hit = np.where(contact & (first_hit == steps), k, first_hit)
         # The nominal command if it is safe; else the safe command ending nearest the
         # target; if none is safe, the one that stays clear longest.
-        end_dist = np.hypot(px - target[:, None, 0], py - target[:, None, 1])
-        score = end_dist - 1000.0 * first_hit
+        # Closing on the target counts, and so does facing it (a reverse turn gets closer to
+        # facing it while moving away); standing still is the last resort (it never escapes).
+        dx, dy = target[:, None, 0] - px, target[:, None, 1] - py
+        bearing = np.abs(np.angle(np.exp(1j * (np.arctan2(dy, dx) - yaw))))
+        score = np.hypot(dx, dy) + self.turn_weight * bearing - 1000.0 * first_hit
+        score[:, -1] += 0.5
         score[:, 0] = np.where(first_hit[:, 0] == steps, -np.inf, score[:, 0])
         choice = np.argmin(score, axis=1)
         return cand[np.arange(b), choice].astype(np.float32)
