@@ -60,6 +60,19 @@ def episode_rng(scenario: str, split: str, index: int) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(seq))
 
 
+@dataclass
+class Layout:
+    """What a scenario draws before start and goal: obstacles and where to spawn."""
+
+    obstacles: list[Obstacle]
+    walled: bool
+    spawn: tuple[float, float]  # start and goal coordinates are drawn in [lo, hi]
+    min_start_goal: float  # metres between start and goal
+    n_pedestrians: int = 0
+    start_y: tuple[float, float] | None = None  # restrict the start's y (zigzag)
+    goal_y: tuple[float, float] | None = None
+
+
 def _random_shape(rng, x, y, size_range) -> Obstacle:
     lo, hi = size_range
     if rng.random() < 0.5:
@@ -71,7 +84,7 @@ def _layout_static(rng, p: SimParams):
     obstacles = [
         _random_shape(rng, *rng.uniform(1.0, p.world_size - 1.0, 2), (0.4, 1.4)) for _ in range(28)
     ]
-    return obstacles, True, (1.5, p.world_size - 1.5), 6.0, 0
+    return Layout(obstacles, True, (1.5, p.world_size - 1.5), 6.0)
 
 
 def _layout_dynamic(rng, p: SimParams):
@@ -82,7 +95,7 @@ def _layout_dynamic(rng, p: SimParams):
         Circle(*c(), 0.3),
         Rect(*c(), 0.5, 0.3, rng.uniform(0, math.pi)),
     ]
-    return obstacles, False, (1.0, p.world_size - 1.0), 4.0, 4
+    return Layout(obstacles, False, (1.0, p.world_size - 1.0), 4.0, n_pedestrians=4)
 
 
 # Six fixed long walls (7.4 m x 0.6 m) in the walled room, forming corridors and U-shaped
@@ -99,7 +112,7 @@ MAZE_WALLS = (
 
 def _layout_maze(rng, p: SimParams):
     small = [_random_shape(rng, *rng.uniform(2.5, 14.5, 2), (0.3, 0.6)) for _ in range(6)]
-    return list(MAZE_WALLS) + small, True, (2.5, 14.5), 6.0, 0
+    return Layout(list(MAZE_WALLS) + small, True, (2.5, 14.5), 6.0)
 
 
 def _layout_zigzag(rng, p: SimParams):
@@ -110,7 +123,11 @@ def _layout_zigzag(rng, p: SimParams):
     if rng.random() < 0.5:  # mirror left-right
         walls = [Rect(s - w.x, w.y, w.length, w.width) for w in walls]
     small = [_random_shape(rng, *rng.uniform(1.0, s - 1.0, 2), (0.3, 0.8)) for _ in range(8)]
-    return walls + small, True, (1.5, s - 1.5), 6.0, 2, (y_low, y_high)
+    lo, hi = 1.5, s - 1.5
+    ends = [(lo, y_low - 1.5), (y_high + 1.5, hi)]  # start and goal at opposite ends
+    if rng.random() < 0.5:
+        ends.reverse()
+    return Layout(walls + small, True, (lo, hi), 6.0, n_pedestrians=2, start_y=ends[0], goal_y=ends[1])
 
 
 def _sample_free(rng, world: World, lo: float, hi: float, clearance: float, y_range=None):
@@ -148,20 +165,15 @@ def make_episode(scenario: str, split: str, index: int, params: SimParams) -> Ep
     rng = episode_rng(scenario, split, index)
     layout_fn = {"static": _layout_static, "dynamic": _layout_dynamic, "maze": _layout_maze, "zigzag": _layout_zigzag}[scenario]
     for attempt in range(1, MAX_ATTEMPTS + 1):
-        obstacles, walled, (lo, hi), min_dist, n_peds, *extra = layout_fn(rng, params)
-        if walled:
+        layout = layout_fn(rng, params)
+        obstacles = layout.obstacles
+        if layout.walled:
             obstacles = outer_walls(params.world_size, params.wall_thickness) + obstacles
         world = World(obstacles, params.world_size)
-        start_range = goal_range = None
-        if extra:  # zigzag: start and goal on opposite ends of the corridor
-            y_low, y_high = extra[0]
-            ranges = [(lo, y_low - 1.5), (y_high + 1.5, hi)]
-            if rng.random() < 0.5:
-                ranges.reverse()
-            start_range, goal_range = ranges
-        start = _sample_free(rng, world, lo, hi, params.spawn_clearance, start_range)
-        goal = _sample_free(rng, world, lo, hi, params.spawn_clearance, goal_range)
-        if start is None or goal is None or np.hypot(*(goal - start)) < min_dist:
+        lo, hi = layout.spawn
+        start = _sample_free(rng, world, lo, hi, params.spawn_clearance, layout.start_y)
+        goal = _sample_free(rng, world, lo, hi, params.spawn_clearance, layout.goal_y)
+        if start is None or goal is None or np.hypot(*(goal - start)) < layout.min_start_goal:
             continue
         planner = GlobalPlanner(world, params.grid_resolution, params.inflation, params.ped_radius)
         path = planner.plan(start, goal)
@@ -169,7 +181,7 @@ def make_episode(scenario: str, split: str, index: int, params: SimParams) -> Ep
             continue
         yaw = rng.uniform(-math.pi, math.pi)
         start_pose = np.array([start[0], start[1], yaw])
-        peds = _pedestrians(rng, world, n_peds, params, lo, hi, start_pose, goal)
+        peds = _pedestrians(rng, world, layout.n_pedestrians, params, lo, hi, start_pose, goal)
         if peds is None:
             continue
         return Episode(scenario, split, int(index), world, planner, start_pose, goal, peds, path, attempt)
