@@ -442,3 +442,13 @@ def test_checkpoint_without_ema_loads_into_an_ema_policy(tmp_path):
     assert loaded.ema_model is not None
     for (k, v), (_, w) in zip(plain.model.state_dict().items(), loaded.ema_model.state_dict().items(), strict=True):
         assert torch.equal(v, w), k
+
+
+def test_config_error_is_logged_for_the_cli(caplog):
+    """lerobot's draccus parser hides a ValueError's text: the config logs it before raising."""
+    import draccus
+
+    with caplog.at_level("ERROR", logger="lerobot_policy_ldp.configuration_ldp"):
+        with pytest.raises(Exception):
+            draccus.parse(LdpConfig, args=["--device=cpu", "--guidance_scale=-1"])
+    assert "guidance_scale (omega)=-1.0 must be >= 0" in caplog.text

@@ -145,10 +145,16 @@ class LdpConfig(PreTrainedConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        self._resolve_down_dims()
-        errors = self._validation_errors()
-        if errors:
-            raise ValueError("Invalid LdpConfig:\n  - " + "\n  - ".join(errors))
+        try:
+            self._resolve_down_dims()
+            errors = self._validation_errors()
+            if errors:
+                raise ValueError("Invalid LdpConfig:\n  - " + "\n  - ".join(errors))
+        except ValueError as err:
+            # draccus (lerobot's CLI parser) replaces a ValueError raised here by "Couldn't instantiate
+            # class LdpConfig": log the reason so that `lerobot-train --policy.type=ldp ...` shows it.
+            logger.error("%s", err)
+            raise
         if self.guidance_scale != 1.0 and self.cond_dropout_prob == 0.0:
             logger.warning(
                 "guidance_scale=%s uses the unconditional branch, but cond_dropout_prob=0 never trains it: "
