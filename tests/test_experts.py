@@ -1,0 +1,80 @@
+"""The privileged MPPI expert and its two preferences."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from ldp_hub.experts import GLOBAL_WAYPOINT, make_expert, preference_target
+from ldp_hub.experts.evaluate import summarize
+from ldp_hub.recorder import make_env, run_episode
+
+
+def _privileged(pose, goal, path):
+    return SimpleNamespace(pose=np.asarray(pose, float), goal=np.asarray(goal, float), global_path=path)
+
+
+def test_preference_targets():
+    path = np.stack([np.linspace(0, 10, 100), np.zeros(100)], axis=1)  # 10 m straight path
+    ps = _privileged([0, 0, 0], [10, 0], path)
+    np.testing.assert_array_equal(preference_target("local", ps), [10, 0])
+    np.testing.assert_array_equal(preference_target("global", ps), path[GLOBAL_WAYPOINT])
+    short = np.stack([np.linspace(0, 3.5, 100), np.zeros(100)], axis=1)  # 3.5 m left: the goal
+    np.testing.assert_array_equal(preference_target("global", _privileged([0, 0, 0], [3.5, 0], short)), [3.5, 0])
+    # "farther than 4 m" is along the path: a 3 m straight-line goal behind a wall still uses the path
+    detour = np.concatenate([np.stack([np.zeros(50), np.linspace(0, 3, 50)], 1), np.stack([np.linspace(0, 3, 50), np.full(50, 3.0)], 1)])
+    target = preference_target("global", _privileged([0, 0, 0], [3, 3], detour))
+    np.testing.assert_array_equal(target, detour[GLOBAL_WAYPOINT])
+    assert preference_target("global", _privileged([0, 0, 0], [9, 9], None)).tolist() == [9, 9]
+    with pytest.raises(ValueError, match="unknown preference 'fast'"):
+        preference_target("fast", ps)
+
+
+def test_unknown_expert_and_preference():
+    with pytest.raises(ValueError, match="unknown expert 'sac'"):
+        make_expert("sac", "local")
+    with pytest.raises(ValueError, match="unknown preference 'middle'"):
+        make_expert("mppi", "middle")
+
+
+def test_expert_is_deterministic_and_within_limits():
+    env = make_env("dynamic", "test")
+    runs = []
+    for _ in range(2):
+        expert = make_expert("mppi", "global")
+        rec = run_episode(env, expert, "dynamic", "global", 3, record=True)
+        runs.append(rec)
+    a, b = runs
+    assert a.outcome == b.outcome and a.length == b.length
+    np.testing.assert_array_equal(a.frames["action"], b.frames["action"])
+    act = a.frames["action"]
+    assert act.dtype == np.float32 and act.shape[1] == 2
+    assert np.all(np.abs(act[:, 0]) <= 0.6 + 1e-6) and np.all(np.abs(act[:, 1]) <= 0.785 + 1e-6)
+    assert a.frames["costmap"].shape == (a.length, 84, 84, 3)
+
+
+def test_expert_solves_easy_episodes():
+    env = make_env("static", "test")
+    outcomes = [run_episode(env, make_expert("mppi", "global"), "static", "global", k, record=False).outcome for k in (0, 1)]
+    assert outcomes == ["success", "success"]
+
+
+@pytest.mark.slow
+def test_local_expert_trapped_in_maze_where_global_succeeds():
+    """Maze test episode 2: the greedy local expert stays behind a wall until the time
+    limit; the global expert, following the A* path, reaches the goal."""
+    env = make_env("maze", "test")
+    local = run_episode(env, make_expert("mppi", "local"), "maze", "local", 2, record=False)
+    glob = run_episode(env, make_expert("mppi", "global"), "maze", "global", 2, record=False)
+    assert local.outcome == "stuck", local
+    assert glob.outcome == "success", glob
+    assert glob.path_length >= glob.shortest_path_length * 0.99
+
+
+def test_summarize_spl():
+    rows = [("success", 10.0, 5.0, 4.0, 0.8), ("stuck", 80.0, 2.0, 4.0, 0.0)]
+    s = summarize(rows)
+    assert s["success"] == 0.5 and s["stuck"] == 0.5 and s["collision"] == 0.0
+    assert s["spl"] == pytest.approx(0.4) and s["time_s"] == 10.0

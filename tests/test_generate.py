@@ -1,0 +1,288 @@
+"""The generator: keys, determinism over workers, resume after SIGKILL, shards, bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from data_fixtures import assert_same_dataset, generate_args, make_dataset, read_tables, sidecar
+
+from ldp_hub import generate as gen
+
+
+@pytest.fixture(scope="module")
+def one_run(tmp_path_factory) -> Path:
+    return make_dataset(tmp_path_factory.mktemp("one") / "ds", workers=1)
+
+
+# --------------------------------------------------------------------------- content
+def test_keys_shapes_dtypes_and_metadata(one_run):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot_env_ldp import STATE_NAMES
+
+    ds = LeRobotDataset("test/ldp_nav", root=one_run)
+    info = ds.meta.info
+    assert info["fps"] == 2.5 and ds.fps == 2.5
+    f = info["features"]
+    assert f["observation.images.costmap"]["dtype"] == "image"
+    assert tuple(f["observation.images.costmap"]["shape"]) == (84, 84, 3)
+    assert f["observation.state"]["names"] == list(STATE_NAMES)
+    assert f["observation.environment_state"]["names"] == [f"path{k}_{a}" for k in (20, 40, 60, 80) for a in "xy"]
+    assert f["action"]["names"] == ["speed", "steering"]
+    for key in ("scenario", "preference"):
+        assert f[key]["dtype"] == "string"
+    for key in ("next.reward", "next.done", "next.success"):
+        assert key in f
+    assert ds.num_episodes == 4
+    item = ds[0]
+    assert item["observation.images.costmap"].shape == (3, 84, 84)
+    assert item["observation.state"].shape == (5,) and item["observation.environment_state"].shape == (8,)
+    assert item["action"].shape == (2,)
+    assert item["scenario"] == "static" and item["preference"] == "local"
+    assert item["task"] == "navigate to the goal in the static scenario with the local preference"
+    # Episode order: scenarios, then preferences, then slots; all successful (keep=success).
+    sc = sidecar(one_run)
+    assert [(e["scenario"], e["preference"]) for e in sc["episodes"]] == [
+        ("static", "local"), ("static", "global"), ("dynamic", "local"), ("dynamic", "global")]
+    assert all(e["outcome"] == "success" for e in sc["episodes"])
+    for e in sc["episodes"]:
+        # the deterministic replacement rule: attempt j of slot k
+        assert [a["episode_index"] for a in e["attempts"]] == [
+            gen.episode_index(e["preference"], e["k"], j) for j in range(len(e["attempts"]))]
+        assert e["env_episode_index"] == e["attempts"][-1]["episode_index"]
+    # Frame-level outcomes: the last frame of a kept episode is done and successful.
+    t = read_tables(one_run, "data")
+    ep = t["episode_index"].to_numpy()
+    done = t["next.done"].to_numpy()
+    ok = t["next.success"].to_numpy()
+    for i in range(4):
+        idx = np.flatnonzero(ep == i)
+        assert done[idx[-1]] and ok[idx[-1]] and not done[idx[:-1]].any()
+    assert sc["generator_version"] == gen.GENERATOR_VERSION and sc["status"] == "complete"
+    assert not (one_run / ".staging").exists() and not (one_run / ".build").exists()
+
+
+def test_frames_are_what_the_env_returned(one_run):
+    """Replaying the recorded actions in the env reproduces every stored observation."""
+    import gymnasium as gym
+    import lerobot_env_ldp  # noqa: F401
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset("test/ldp_nav", root=one_run)
+    e = sidecar(one_run)["episodes"][2]  # dynamic, local
+    env = gym.make("lerobot_env_ldp/Dynamic-v0", split="train")
+    obs, _ = env.reset(seed=e["env_episode_index"])
+    start = int(ds.meta.episodes[2]["dataset_from_index"])
+    for t in range(e["length"]):
+        item = ds[start + t]
+        image = (item["observation.images.costmap"] * 255).round().byte().permute(1, 2, 0).numpy()
+        assert np.array_equal(image, obs["pixels"]["costmap"])  # lossless
+        np.testing.assert_array_equal(item["observation.state"].numpy(), obs["agent_pos"])
+        np.testing.assert_array_equal(item["observation.environment_state"].numpy(), obs["environment_state"])
+        obs, r, term, trunc, info = env.step(item["action"].numpy())
+        assert np.float32(r) == item["next.reward"].item()
+    assert info["is_success"]
+
+
+def test_delta_timestamps_to2_t8(one_run):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    obs = [-0.4, 0.0]
+    dt = {"observation.images.costmap": obs, "observation.state": obs, "observation.environment_state": obs,
+          "action": [round(0.4 * i, 1) for i in range(-1, 7)]}
+    ds = LeRobotDataset("test/ldp_nav", root=one_run, delta_timestamps=dt)
+    item = ds[0]  # first frame: the past is padded
+    assert item["observation.images.costmap"].shape == (2, 3, 84, 84)
+    assert item["observation.state"].shape == (2, 5)
+    assert item["action"].shape == (8, 2)
+    assert item["observation.state_is_pad"].tolist() == [True, False]
+    assert item["action_is_pad"].tolist() == [True] + [False] * 7
+    mid = ds[5]
+    assert not mid["action_is_pad"].any()
+    plain = LeRobotDataset("test/ldp_nav", root=one_run)
+    np.testing.assert_array_equal(mid["action"][1].numpy(), plain[5]["action"].numpy())
+    np.testing.assert_array_equal(mid["observation.state"][0].numpy(), plain[4]["observation.state"].numpy())
+
+
+def test_fast_writer_equals_lerobot_add_frame(tmp_path):
+    """Our writer path (buffer + batched embedding) gives the same files as add_frame."""
+    import io
+
+    import PIL.Image
+    import pyarrow.parquet as pq
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    staging = tmp_path / "st"
+    staging.mkdir()
+    gen.compute_slot((0, "dynamic", "global", 0, "all", 1, "mppi", str(staging)))
+    meta, data = gen.load_staged(staging / "slot-0000000.npz")
+    roots = {}
+    for mode in ("stock", "fast"):
+        roots[mode] = tmp_path / mode
+        ds = LeRobotDataset.create("test/eq", fps=gen.FPS, features=gen.dataset_features(), root=roots[mode], use_videos=False)
+        if mode == "stock":
+            off = data["png_offsets"]
+            for i in range(meta["length"]):
+                img = np.asarray(PIL.Image.open(io.BytesIO(data["png"][off[i]:off[i + 1]].tobytes())))
+                ds.add_frame({gen.COSTMAP_KEY: img, "observation.state": data["state"][i],
+                              "observation.environment_state": data["path"][i], "action": data["action"][i],
+                              "scenario": meta["scenario"], "preference": meta["preference"],
+                              "next.reward": data["reward"][i:i + 1], "next.done": data["done"][i:i + 1],
+                              "next.success": data["success"][i:i + 1],
+                              "task": gen.task_string(meta["scenario"], meta["preference"])})
+            ds.save_episode()
+        else:
+            with gen.fast_lerobot_writer():
+                gen.append_episode(ds, meta, data)
+        ds.finalize()
+    for rel in ("data/chunk-000/file-000.parquet", "meta/episodes/chunk-000/file-000.parquet", "meta/tasks.parquet"):
+        assert pq.read_table(roots["stock"] / rel).equals(pq.read_table(roots["fast"] / rel)), rel
+    for rel in ("meta/stats.json", "meta/info.json"):
+        assert json.loads((roots["stock"] / rel).read_text()) == json.loads((roots["fast"] / rel).read_text()), rel
+
+
+def test_keep_all_records_outcomes(tmp_path):
+    root = make_dataset(tmp_path / "all", scenarios=["maze"], preferences=["local"], episodes=1, keep="all")
+    e = sidecar(root)["episodes"][0]
+    assert len(e["attempts"]) == 1 and e["env_episode_index"] == gen.episode_index("local", 0, 0)
+    assert e["outcome"] in ("success", "collision", "stuck")
+    t = read_tables(root, "data")
+    assert bool(t["next.success"].to_numpy()[-1]) == (e["outcome"] == "success")
+
+
+def test_replacement_rule():
+    # local even, global odd, private per-slot sequences, no collisions between slots
+    seen = {(p, k, j): gen.episode_index(p, k, j) for p in ("local", "global") for k in range(50) for j in range(5)}
+    assert len(set(seen.values())) == len(seen)
+    assert gen.episode_index("local", 3, 0) == 6 and gen.episode_index("global", 3, 0) == 7
+    assert gen.episode_index("local", 3, 1) == 6 + 2 * gen.ATTEMPT_STRIDE
+
+
+# --------------------------------------------------------------------------- determinism
+@pytest.mark.slow
+def test_one_worker_equals_two_workers(one_run, tmp_path):
+    two = make_dataset(tmp_path / "two", workers=2)
+    assert_same_dataset(one_run, two)
+
+
+@pytest.mark.slow
+def test_sigkill_and_resume_equals_uninterrupted(one_run, tmp_path):
+    root = tmp_path / "killed"
+    cmd = [sys.executable, "-c", "import sys; from ldp_hub.generate import main; sys.exit(main(sys.argv[1:]))",
+           *generate_args(root, workers=2)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None:
+        if len(list((root / ".staging").glob("slot-*.npz"))) >= 2:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the generator finished before it could be killed"
+    os.killpg(proc.pid, signal.SIGKILL)  # the writer and its workers, mid-run
+    proc.wait()
+    assert gen.main(generate_args(root, workers=1)) == gen.EXIT_USAGE  # no --resume: refused
+    assert gen.main(generate_args(root, workers=1, resume=True)) == 0
+    assert_same_dataset(one_run, root)
+
+
+def test_interrupted_install_is_finished_by_resume(one_run, tmp_path, monkeypatch):
+    """A kill while the finished dataset is moved into ROOT: resume completes the move."""
+    root = tmp_path / "inst"
+    real_replace = os.replace
+    moved = {"n": 0}
+
+    def flaky_replace(src, dst):
+        if "/.build/" in str(src) and not str(src).endswith(".tmp"):
+            moved["n"] += 1
+            if moved["n"] == 3:
+                raise KeyboardInterrupt("simulated kill")
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(gen.os, "replace", flaky_replace)
+    with pytest.raises(KeyboardInterrupt):
+        gen.main(generate_args(root))
+    monkeypatch.setattr(gen.os, "replace", real_replace)
+    assert (root / gen.BUILD / gen.BUILD_DONE).exists()
+    assert gen.main(generate_args(root, resume=True)) == 0
+    assert_same_dataset(one_run, root)
+    assert gen.main(generate_args(root, resume=True)) == 0  # complete: nothing to do
+
+
+@pytest.mark.slow
+def test_shards_merge_to_one_run(one_run, tmp_path):
+    shards = [make_dataset(tmp_path / f"shard{i}", num_shards=2, shard_index=i) for i in range(2)]
+    assert [len(sidecar(s)["episodes"]) for s in shards] == [2, 2]
+    merged = gen.merge_shards(shards, "test/ldp_nav", tmp_path / "merged")
+    assert_same_dataset(one_run, merged, exact_stats=False)
+
+
+def test_corrupt_staged_file_is_quarantined_and_recomputed(one_run, tmp_path):
+    root = tmp_path / "corrupt"
+    (root / gen.STAGING).mkdir(parents=True)
+    gen.GenerateConfig(**{"root": str(root), "repo_id": "test/ldp_nav", "scenarios": ["static", "dynamic"], "episodes": 1})
+    state = {"generator_version": gen.GENERATOR_VERSION, "options": gen.GenerateConfig(
+        root=str(root), repo_id="test/ldp_nav", scenarios=["static", "dynamic"], episodes=1).content_options()}
+    (root / gen.STAGING / "state.json").write_text(json.dumps(state))
+    (root / gen.STAGING / "slot-0000001.npz").write_bytes(b"PK\x03\x04 truncated")
+    assert gen.main(generate_args(root, resume=True)) == 0
+    assert_same_dataset(one_run, root)
+
+
+# --------------------------------------------------------------------------- bad input
+@pytest.mark.parametrize("override, needle", [
+    ({"scenarios": ["static", "forest"]}, "unknown scenario 'forest'"),
+    ({"preferences": ["fast"]}, "unknown preference 'fast'"),
+    ({"episodes": 0}, "--episodes must be a positive integer, got 0"),
+    ({"episodes": -3}, "--episodes must be a positive integer, got -3"),
+    ({"workers": 0}, "--workers must be a positive integer"),
+    ({"keep": "some"}, "unknown --keep='some'"),
+    ({"num_shards": 2, "shard_index": 2}, "--shard_index must be in [0, 2)"),
+])
+def test_bad_options(tmp_path, capsys, override, needle):
+    root = tmp_path / "ds"
+    assert gen.main(generate_args(root, **override)) == gen.EXIT_USAGE
+    assert needle in capsys.readouterr().err
+    assert not root.exists()
+
+
+def test_existing_root_needs_resume_or_overwrite(one_run, tmp_path, capsys):
+    before = {p: p.stat().st_mtime_ns for p in one_run.rglob("*")}
+    assert gen.main(generate_args(one_run)) == gen.EXIT_USAGE
+    assert "--resume=true" in capsys.readouterr().err
+    assert {p: p.stat().st_mtime_ns for p in one_run.rglob("*")} == before  # nothing touched
+    # resume with other options is refused, naming the difference
+    assert gen.main(generate_args(one_run, episodes=2, resume=True)) == gen.EXIT_USAGE
+    assert "'episodes': (1, 2)" in capsys.readouterr().err
+    assert gen.main(generate_args(one_run, resume=True, overwrite=True)) == gen.EXIT_USAGE
+
+
+def test_foreign_root_is_never_deleted(tmp_path, capsys):
+    root = tmp_path / "mine"
+    root.mkdir()
+    (root / "thesis.tex").write_text("precious")
+    assert gen.main(generate_args(root, overwrite=True)) == gen.EXIT_USAGE
+    assert "refused" in capsys.readouterr().err
+    assert gen.main(generate_args(root, resume=True)) == gen.EXIT_USAGE
+    assert "not an ldp-hub generation root" in capsys.readouterr().err
+    assert (root / "thesis.tex").read_text() == "precious"
+
+
+def test_corrupt_state_and_partial_root(tmp_path, capsys):
+    root = tmp_path / "bad"
+    (root / gen.STAGING).mkdir(parents=True)
+    (root / gen.STAGING / "state.json").write_text("{not json")
+    assert gen.main(generate_args(root, resume=True)) == gen.EXIT_USAGE
+    assert "corrupt" in capsys.readouterr().err
+    assert (root / gen.STAGING / "state.json").read_text() == "{not json"
+    partial = tmp_path / "partial"
+    (partial / "meta").mkdir(parents=True)
+    opts = gen.GenerateConfig(root=str(partial), repo_id="test/ldp_nav", scenarios=["static", "dynamic"], episodes=1).content_options()
+    (partial / gen.SIDECAR).write_text(json.dumps({"status": "complete", "options": opts}))
+    assert gen.main(generate_args(partial, resume=True)) == gen.EXIT_USAGE
+    assert "partial root" in capsys.readouterr().err
