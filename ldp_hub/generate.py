@@ -356,6 +356,7 @@ def prepare_root(cfg: GenerateConfig) -> tuple[Path, bool]:
         if sidecar is not None and sidecar.get("status") == "complete" and not (root / STAGING).exists():
             if not (root / "meta" / "info.json").exists():
                 raise GenerateError(f"{root}: the sidecar says complete but meta/info.json is missing (partial root)")
+            shutil.rmtree(root / BUILD, ignore_errors=True)  # a kill between the last two clean-ups
             return root, True
     (root / STAGING).mkdir(parents=True, exist_ok=True)
     _write_json_atomic(state_path, {"generator_version": GENERATOR_VERSION, "options": options})
@@ -524,6 +525,10 @@ def main(argv: list[str] | None = None) -> int:
     except GenerateError as err:
         print(f"ldp-hub generate: error: {err}", file=sys.stderr)
         return EXIT_USAGE
+    except (RuntimeError, OSError) as err:
+        print(f"ldp-hub generate: failed: {err}; finished episodes are kept in {cfg.root}/{STAGING}, "
+              f"rerun with --resume=true", file=sys.stderr)
+        return EXIT_FAILURE
     print(f"dataset written to {root}")
     return EXIT_OK
 

@@ -55,7 +55,12 @@ def sidecar(root: Path) -> dict:
 
 def assert_same_dataset(a: Path, b: Path, *, exact_stats: bool = True) -> None:
     """Same frames (every column, bit for bit), same episode metadata, same tasks, same
-    info.json, same sidecar episodes and (exactly or to float tolerance) the same stats."""
+    info.json, same sidecar episodes and (exactly or to float tolerance) the same stats.
+
+    exact_stats=False is for merged shards: LeRobot's aggregate_datasets combines the
+    shards' stats, and for the bookkeeping columns episode_index / index / task_index it
+    combines the shard-local values (their stats are not renumbered); those three are
+    skipped, every feature's stats must agree to float tolerance."""
     ta, tb = read_tables(a, "data"), read_tables(b, "data")
     assert ta.column_names == tb.column_names
     for c in ta.column_names:
@@ -76,7 +81,7 @@ def assert_same_dataset(a: Path, b: Path, *, exact_stats: bool = True) -> None:
         assert stats_a == stats_b
     else:
         assert stats_a.keys() == stats_b.keys()
-        for key in stats_a:
+        for key in set(stats_a) - {"episode_index", "index", "task_index"}:
             for s in ("min", "max", "mean", "count"):
                 np.testing.assert_allclose(np.asarray(stats_a[key][s], float), np.asarray(stats_b[key][s], float),
                                            rtol=1e-5, atol=1e-6, err_msg=f"stats {key}/{s}")
