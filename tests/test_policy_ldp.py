@@ -452,3 +452,14 @@ def test_config_error_is_logged_for_the_cli(caplog):
         with pytest.raises(Exception):
             draccus.parse(LdpConfig, args=["--device=cpu", "--guidance_scale=-1"])
     assert "guidance_scale (omega)=-1.0 must be >= 0" in caplog.text
+
+
+def test_compile_model_keeps_the_state_dict_and_training_path():
+    """compile_model only wraps at inference (compilation itself is exercised by the benchmark)."""
+    policy = make_policy(compile_model=True)
+    keys = set(policy.state_dict())
+    policy.train()
+    assert policy.model.denoiser() is policy.model.unet  # training never compiles
+    loss, _ = policy.forward(train_batch())
+    assert torch.isfinite(loss)
+    assert set(policy.state_dict()) == keys and not any("_orig_mod" in k for k in keys)

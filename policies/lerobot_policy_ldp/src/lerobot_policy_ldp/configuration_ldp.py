@@ -101,8 +101,8 @@ class LdpConfig(PreTrainedConfig):
     use_film_scale_modulation: bool = True
     gradient_checkpointing: bool = False
     cpu_gemm_conv: bool = True  # inference-only Conv1d as unfold+matmul (2-3x faster U-Net at batch 1 on CPU)
-    # torch.compile the U-Net for inference (first plan per batch shape compiles: minutes on a small
-    # CPU; then about 2x faster at batch 1). Needs a C++ compiler on the CPU.
+    # torch.compile the U-Net and the costmap encoder for inference (the first plan per batch shape
+    # compiles: minutes on a small CPU; then about 2x faster at batch 1). Needs a C++ compiler on CPU.
     compile_model: bool = False
     compile_mode: str = "default"
 

@@ -220,7 +220,7 @@ class LdpModel(nn.Module):
         if c.use_costmap:
             img = batch[c.costmap_key]
             b, s = img.shape[:2]
-            parts.append(self.costmap_encoder(img.flatten(0, 1)).unflatten(0, (b, s)))
+            parts.append(self._compiled("costmap_encoder")(img.flatten(0, 1)).unflatten(0, (b, s)))
         if c.use_goal:
             parts.append(batch[c.state_key][..., : c.goal_dim])
         if c.use_motion_state:
@@ -250,15 +250,19 @@ class LdpModel(nn.Module):
         return self.two_branch_eps(x, t, cond, omega)
 
     def denoiser(self) -> nn.Module:
-        """The U-Net, or at inference with config.compile_model its torch.compile'd version (built on
-        first use, one graph per batch shape; kept out of the module tree so the state dict is unchanged)."""
+        return self._compiled("unet")
+
+    def _compiled(self, name: str) -> nn.Module:
+        """Submodule `name`, or at inference with config.compile_model its torch.compile'd version
+        (built on first use, one graph per input shape; kept out of the module tree so the state
+        dict is unchanged)."""
+        module = getattr(self, name)
         if not self.config.compile_model or self.training:
-            return self.unet
-        compiled = self.__dict__.get("_compiled_unet")
-        if compiled is None:
-            compiled = torch.compile(self.unet, mode=self.config.compile_mode, dynamic=False)
-            self.__dict__["_compiled_unet"] = compiled
-        return compiled
+            return module
+        cache = self.__dict__.setdefault("_compiled_modules", {})
+        if name not in cache:
+            cache[name] = torch.compile(module, mode=self.config.compile_mode, dynamic=False)
+        return cache[name]
 
     def two_branch_eps(self, x: Tensor, t: Tensor, cond: Tensor, omega: float) -> Tensor:
         null = self.null_conditioning(x.shape[0]).to(cond.dtype)
