@@ -12,8 +12,8 @@ Loading, as a user would:
     LeRobotDataset(repo_id, revision="main") offline (HF_HUB_OFFLINE=1) from the Hub cache:
         LeRobot 0.6.1 resolves the default revision ("v3.0") by listing the repo's refs on
         the Hub even when the files are cached, which fails offline; a branch name or a
-        commit skips that lookup. `load_dataset(repo_id)` below picks the cached revision
-        itself, so the same call works online and offline.
+        cached branch name skips that lookup. `load_dataset(repo_id)` below finds the cached
+        snapshot itself (any ref), so the same call works online and offline.
 
 Exit codes: 0 pushed; 2 bad input (missing, partial or corrupt dataset root); 3 no token.
 """
@@ -163,29 +163,35 @@ def push(cfg: PushConfig) -> str:
     return repo_id
 
 
-def cached_revision(repo_id: str) -> str | None:
-    """The commit of the newest cached v3.x ref (or main) of `repo_id` in LeRobot's Hub cache."""
+def cached_snapshot(repo_id: str) -> Path | None:
+    """The snapshot folder of the newest cached v3.x ref (or main) of `repo_id` in LeRobot's
+    Hub cache ($HF_LEROBOT_HOME/hub), or None."""
     from lerobot.utils.constants import HF_LEROBOT_HUB_CACHE
 
-    refs = Path(HF_LEROBOT_HUB_CACHE) / ("datasets--" + repo_id.replace("/", "--")) / "refs"
+    base = Path(HF_LEROBOT_HUB_CACHE) / ("datasets--" + repo_id.replace("/", "--"))
+    refs = base / "refs"
     if not refs.is_dir():
         return None
     names = sorted((p.name for p in refs.iterdir() if p.name.startswith("v3.")), reverse=True) + ["main"]
     for name in names:
         if (refs / name).exists():
-            return (refs / name).read_text().strip()
+            snap = base / "snapshots" / (refs / name).read_text().strip()
+            if (snap / "meta" / "info.json").exists():
+                return snap
     return None
 
 
 def load_dataset(repo_id: str, root: str | Path | None = None, **kwargs):
-    """LeRobotDataset(repo_id, ...) that also works offline from the Hub cache (see above)."""
+    """LeRobotDataset(repo_id, ...) that also works offline from the Hub cache.
+
+    Offline, LeRobot 0.6.1 resolves its default revision ("v3.0") through the Hub API, and
+    huggingface_hub lists the repo tree for an explicit commit: both fail. A cached snapshot
+    folder handed over as `root` loads with no network call, whichever ref it came from."""
     from huggingface_hub import constants
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     if root is None and "revision" not in kwargs and constants.HF_HUB_OFFLINE:
-        revision = cached_revision(repo_id)
-        if revision is not None:
-            kwargs["revision"] = revision
+        root = cached_snapshot(repo_id)
     return LeRobotDataset(repo_id, root=root, **kwargs)
 
 

@@ -118,7 +118,7 @@ def _fake_hub_cache(dataset: Path, repo_id: str, cache: Path) -> Path:
     base = cache / ("datasets--" + repo_id.replace("/", "--"))
     shutil.copytree(dataset, base / "snapshots" / commit)
     (base / "refs").mkdir(parents=True)
-    for ref in ("main", "v3.0"):
+    for ref in ("main", "v3.0"):  # a LeRobot download leaves the v3.0 ref; the Hub's default branch is main
         (base / "refs" / ref).write_text(commit)
     return base / "snapshots" / commit
 
@@ -136,7 +136,7 @@ def test_load_from_hub_cache_offline_and_from_root(dataset, tmp_path, monkeypatc
     monkeypatch.setattr("lerobot.utils.constants.HF_LEROBOT_HUB_CACHE", cache)
     snap = _fake_hub_cache(dataset, "someone/ldp_nav", cache)
     n = read_tables(dataset, "data").num_rows
-    ds = hub.load_dataset("someone/ldp_nav")  # picks the cached revision itself
+    ds = hub.load_dataset("someone/ldp_nav")  # finds the cached snapshot itself
     assert Path(ds.root) == snap and len(ds) == n
     assert LeRobotDataset("someone/ldp_nav", revision="main").num_frames == n  # stock, offline
     local = LeRobotDataset("someone/ldp_nav", root=dataset)
