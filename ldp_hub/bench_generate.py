@@ -31,6 +31,8 @@ class BenchGenerateConfig:
     workers: int = 2
     output: str | None = None  # JSON path
     keep_dataset: str | None = None  # copy the generated dataset here
+    loader_root: str | None = None  # instead of generating: time LeRobot's loader on this dataset
+    loader_items: int = 200  # items per loader measurement
 
 
 def _dir_size(path: Path) -> int:
@@ -70,8 +72,56 @@ def bench(cfg: BenchGenerateConfig) -> dict:
     return result
 
 
+LDP_WINDOWS = {  # To = 2 observations, T = 8 actions, 0.4 s apart
+    "observation.images.costmap": [-0.4, 0.0],
+    "observation.state": [-0.4, 0.0],
+    "observation.environment_state": [-0.4, 0.0],
+    "action": [round(0.4 * i, 1) for i in range(-1, 7)],
+}
+
+
+def bench_loader(root: str, items: int = 200, workers: tuple[int, ...] = (0, 2)) -> list[dict]:
+    """Items per second of LeRobotDataset with LDP's windows, LeRobot's reader against
+    ldp_hub.hub.install_fast_loader(), through a torch DataLoader (batch 1, shuffled with a
+    fixed seed) with 0 and 2 workers; the first 5 % of items are warm-up."""
+    import torch
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from .hub import install_fast_loader, uninstall_fast_loader
+
+    rows = []
+    for variant in ("lerobot", "fast"):
+        (install_fast_loader if variant == "fast" else uninstall_fast_loader)()
+        for nw in workers:
+            ds = LeRobotDataset("bench/loader", root=root, delta_timestamps=LDP_WINDOWS)
+            gen = torch.Generator().manual_seed(0)
+            dl = torch.utils.data.DataLoader(ds, batch_size=1, shuffle=True, generator=gen, num_workers=nw,
+                                             persistent_workers=False)
+            warm = max(1, items // 20)
+            it = iter(dl)
+            for _ in range(warm):
+                next(it)
+            t0 = time.perf_counter()
+            for _ in range(items):
+                next(it)
+            dt = time.perf_counter() - t0
+            rows.append({"reader": variant, "num_workers": nw, "items": items, "items_per_s": items / dt,
+                         "ms_per_item": 1000 * dt / items})
+            del it, dl
+    uninstall_fast_loader()
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     cfg = draccus.parse(BenchGenerateConfig, args=sys.argv[1:] if argv is None else argv)
+    if cfg.loader_root:
+        rows = bench_loader(cfg.loader_root, cfg.loader_items)
+        print(f"{'reader':<8} {'workers':>7} {'items/s':>8} {'ms/item':>8}")
+        for r in rows:
+            print(f"{r['reader']:<8} {r['num_workers']:>7} {r['items_per_s']:>8.1f} {r['ms_per_item']:>8.1f}")
+        if cfg.output:
+            Path(cfg.output).write_text(json.dumps(rows, indent=2))
+        return 0
     r = bench(cfg)
     print(f"generated {r['episodes']} episodes ({r['frames']} frames) with {r['workers']} worker(s) in {r['wall_s']:.1f} s")
     print(f"  {r['episodes_per_min']:.1f} episodes/min, {r['frames_per_s']:.1f} frames/s, expert success {r['expert_success_rate']:.1%} of {r['attempts']} attempts")
