@@ -264,8 +264,12 @@ def install_fast_loader() -> bool:
                 col = cols.get(key)
                 if col is None:
                     col = cols[key] = hf.data.column(key)
-                cells = col.take(rel).to_pylist()
-                result[key] = torch.stack([pil_to_chw_tensor(_open_image(c, PIL.Image, io)) for c in cells])
+                # Windows are short and contiguous (padding repeats the edge row): a
+                # zero-copy slice is much cheaper than `take` on a many-chunk column.
+                lo, hi = min(rel), max(rel)
+                cells = col.slice(lo, hi - lo + 1).to_pylist()
+                decoded = {i: pil_to_chw_tensor(_open_image(cells[i - lo], PIL.Image, io)) for i in set(rel)}
+                result[key] = torch.stack([decoded[i] for i in rel])
             elif ft.get("dtype") in ("float32", "float64") and len(shape) == 1 and shape[0] > 1:
                 arr = cols.get(key)
                 if arr is None:
