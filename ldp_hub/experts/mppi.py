@@ -37,8 +37,8 @@ COLLISION_COST = 1e4
 
 @dataclass(frozen=True)
 class MPPIConfig:
-    n_samples: int = 256
-    horizon: int = 12  # steps of 0.4 s: 4.8 s look-ahead
+    n_samples: int = 128
+    horizon: int = 10  # steps of 0.4 s: 4 s look-ahead
     iterations: int = 1  # MPPI updates per control step (2 did not raise success, see the issue note)
     temperature: float = 0.5
     noise_speed: float = 0.3  # m/s
