@@ -24,8 +24,9 @@ Pipeline
 
 Shards
     --num_shards=n --shard_index=i generates the i-th contiguous block of the slot list into
-    its own dataset; `merge_shards` (LeRobot's aggregate_datasets) concatenates shards in
-    order, which gives the same episodes, frames and order as one run.
+    its own dataset; `ldp-hub generate --merge=[shard0,shard1,...] --root=OUT` (merge_shards:
+    LeRobot's aggregate_datasets) concatenates shards in order, which gives the same
+    episodes, frames and order as one run.
 """
 
 from __future__ import annotations
@@ -83,6 +84,7 @@ class GenerateConfig:
     overwrite: bool = False
     progress: bool = True
     card: bool = True  # render the dataset card into README.md
+    merge: list[str] | None = None  # instead of generating: merge these shard roots (in order) into --root
 
     def validate(self) -> None:
         if not self.scenarios:
@@ -418,9 +420,8 @@ def generate(cfg: GenerateConfig) -> Path:
                         meta, data = load_staged(staged[g])
                     except Exception as err:  # noqa: BLE001 - any unreadable file is recomputed
                         _quarantine(staged[g], repr(err))
-                        job = next(j for j in [(g, *slot[1:], cfg.keep, cfg.max_attempts, cfg.expert, str(staging))
-                                               for slot in slots if slot[0] == g])
-                        compute_slot(job)
+                        s, p, k = next(slot[1:] for slot in slots if slot[0] == g)
+                        compute_slot((g, s, p, k, cfg.keep, cfg.max_attempts, cfg.expert, str(staging)))
                         meta, data = load_staged(staging / f"slot-{g:07d}.npz")
                 else:
                     next(computed)
@@ -521,7 +522,10 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as err:  # draccus/argparse report bad flags themselves
         return EXIT_USAGE if err.code else EXIT_OK
     try:
-        root = generate(cfg)
+        if cfg.merge:
+            root = merge_shards(cfg.merge, cfg.repo_id, cfg.root, card=cfg.card)
+        else:
+            root = generate(cfg)
     except GenerateError as err:
         print(f"ldp-hub generate: error: {err}", file=sys.stderr)
         return EXIT_USAGE

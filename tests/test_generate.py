@@ -218,8 +218,11 @@ def test_interrupted_install_is_finished_by_resume(one_run, tmp_path, monkeypatc
 def test_shards_merge_to_one_run(one_run, tmp_path):
     shards = [make_dataset(tmp_path / f"shard{i}", num_shards=2, shard_index=i) for i in range(2)]
     assert [len(sidecar(s)["episodes"]) for s in shards] == [2, 2]
-    merged = gen.merge_shards(shards, "test/ldp_nav", tmp_path / "merged")
+    merged = tmp_path / "merged"
+    assert gen.main([f"--merge=[{shards[0]},{shards[1]}]", f"--root={merged}", "--repo_id=test/ldp_nav"]) == 0
     assert_same_dataset(one_run, merged, exact_stats=False)
+    assert (merged / "README.md").exists()
+    assert gen.main([f"--merge=[{shards[1]},{shards[0]}]", f"--root={tmp_path / 'm2'}"]) == gen.EXIT_USAGE
 
 
 def test_corrupt_staged_file_is_quarantined_and_recomputed(one_run, tmp_path):
