@@ -10,6 +10,7 @@ at the measured rate. The extrapolation is linear in episodes; it says so in its
 from __future__ import annotations
 
 import json
+import os
 import resource
 import shutil
 import sys
@@ -46,9 +47,15 @@ def bench(cfg: BenchGenerateConfig) -> dict:
     root = tmp / "ds"
     gcfg = GenerateConfig(scenarios=cfg.scenarios, preferences=cfg.preferences, episodes=cfg.episodes,
                           root=str(root), repo_id="bench/ldp_nav", workers=cfg.workers, progress=True)
+    def cpu_s() -> float:
+        me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+    c0 = cpu_s()
     t0 = time.perf_counter()
     generate(gcfg)
     wall = time.perf_counter() - t0
+    cpu = cpu_s() - c0  # writer + (reaped) workers: robust to other load on a shared machine
     sidecar = json.loads((root / "meta" / "ldp_generation.json").read_text())
     info = json.loads((root / "meta" / "info.json").read_text())
     n_ep, n_frames = info["total_episodes"], info["total_frames"]
@@ -65,6 +72,9 @@ def bench(cfg: BenchGenerateConfig) -> dict:
         "paper_scale_episodes": PAPER_EPISODES,
         "paper_scale_minutes_extrapolated": PAPER_EPISODES / rate,
         "paper_scale_gb_extrapolated": size / n_ep * PAPER_EPISODES / 1e9,
+        "cpu_s": cpu, "cpu_s_per_episode": cpu / n_ep,
+        "paper_scale_minutes_on_2_free_cores": PAPER_EPISODES * cpu / n_ep / 2 / 60,
+        "load_average_1min_at_end": os.getloadavg()[0],
     }
     if cfg.keep_dataset:
         shutil.copytree(root, cfg.keep_dataset, dirs_exist_ok=False)
@@ -128,7 +138,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  peak memory: writer {r['peak_rss_writer_mb']:.0f} MB, largest worker {r['peak_rss_largest_worker_mb']:.0f} MB")
     print(f"  dataset {r['dataset_bytes'] / 1e6:.1f} MB ({r['bytes_per_frame']:.0f} B/frame)")
     print(f"  extrapolated (linear in episodes, NOT measured): paper scale {r['paper_scale_episodes']} episodes "
-          f"in {r['paper_scale_minutes_extrapolated']:.0f} min, {r['paper_scale_gb_extrapolated']:.2f} GB")
+          f"in {r['paper_scale_minutes_extrapolated']:.0f} min at this wall-clock rate, {r['paper_scale_gb_extrapolated']:.2f} GB")
+    print(f"  CPU time {r['cpu_s_per_episode']:.2f} s per episode (writer + workers): paper scale in "
+          f"{r['paper_scale_minutes_on_2_free_cores']:.0f} min on 2 otherwise idle cores (load average now "
+          f"{r['load_average_1min_at_end']:.1f})")
     if cfg.output:
         Path(cfg.output).parent.mkdir(parents=True, exist_ok=True)
         Path(cfg.output).write_text(json.dumps(r, indent=2))
