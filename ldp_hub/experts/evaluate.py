@@ -61,14 +61,21 @@ def summarize(results: list[tuple]) -> dict:
 
 
 def evaluate(cfg: EvaluateConfig) -> list[dict]:
-    chunk = 25
+    """Jobs of `chunk` episodes, ordered chunk-major so that every (scenario, preference)
+    advances together; the JSON output is rewritten after each job (partial rows say how
+    many episodes they hold)."""
+    chunk = 10
     jobs = [(s, p, cfg.split, cfg.expert, a, min(a + chunk, cfg.episodes))
-            for s in cfg.scenarios for p in cfg.preferences for a in range(0, cfg.episodes, chunk)]
-    collected: dict[tuple, list] = {}
+            for a in range(0, cfg.episodes, chunk) for s in cfg.scenarios for p in cfg.preferences]
+    collected: dict[tuple, list] = {(s, p): [] for s in cfg.scenarios for p in cfg.preferences}
+    rows: list[dict] = []
     with mp.get_context("spawn").Pool(cfg.workers) if cfg.workers > 1 else _Serial() as pool:
         for scenario, preference, out in pool.imap(_run, jobs):
-            collected.setdefault((scenario, preference), []).extend(out)
-    rows = [{"scenario": s, "preference": p, **summarize(collected[(s, p)])} for (s, p) in collected]
+            collected[(scenario, preference)].extend(out)
+            rows = [{"scenario": s, "preference": p, **summarize(v)} for (s, p), v in collected.items() if v]
+            if cfg.output:
+                Path(cfg.output).parent.mkdir(parents=True, exist_ok=True)
+                Path(cfg.output).write_text(json.dumps(rows, indent=2))
     return rows
 
 
@@ -96,9 +103,6 @@ def main(argv: list[str] | None = None) -> int:
     cfg = draccus.parse(EvaluateConfig, args=sys.argv[1:] if argv is None else argv)
     rows = evaluate(cfg)
     print(format_table(rows))
-    if cfg.output:
-        Path(cfg.output).parent.mkdir(parents=True, exist_ok=True)
-        Path(cfg.output).write_text(json.dumps(rows, indent=2))
     return 0
 
 
