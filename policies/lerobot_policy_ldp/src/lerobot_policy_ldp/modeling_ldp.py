@@ -20,7 +20,6 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor, nn
 
-from lerobot.configs import PolicyFeature
 from lerobot.policies.diffusion.modeling_diffusion import (
     DiffusionConditionalUnet1d,
     DiffusionRgbEncoder,
@@ -514,4 +513,4 @@ class LdpPolicy(PreTrainedPolicy):
         }
 
 
-__all__ = ["LdpModel", "LdpPolicy", "PolicyFeature", "ResNetCostmapEncoder", "SmallCostmapEncoder"]
+__all__ = ["GemmConv1d", "LdpModel", "LdpPolicy", "ResNetCostmapEncoder", "SmallCostmapEncoder", "use_gemm_conv1d"]
