@@ -282,8 +282,14 @@ def markdown(result: dict) -> str:
 
 
 def main(argv: list[str]) -> int:
+    import torch
+
     cfg = draccus.parse(BenchPlannerConfig, args=list(argv))
-    result = run(cfg)
+    threads = torch.get_num_threads()
+    try:
+        result = run(cfg)
+    finally:
+        torch.set_num_threads(threads)
     table = markdown(result)
     print(table)
     result["markdown"] = table

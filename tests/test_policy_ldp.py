@@ -15,6 +15,16 @@ from lerobot_policy_ldp import LdpConfig
 from lerobot_policy_ldp.modeling_ldp import LdpPolicy
 from policy_fixtures import COSTMAP_KEY, PATH_KEY, STATE_KEY, policy_features_for_env
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """These models are tiny: one thread is as fast, and on a shared 2-core machine two OpenMP
+    threads per process can stall for seconds when the cores are oversubscribed."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 TINY = dict(unet_size="custom", down_dims=(32, 64, 128), diffusion_step_embed_dim=32, small_cnn_channels=(8, 16, 16))
 
 

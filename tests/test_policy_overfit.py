@@ -18,7 +18,15 @@ def _eval_loss(policy, batch, seed: int = 123, repeats: int = 8) -> float:
 
 @pytest.mark.slow
 def test_loss_on_a_fixed_batch_falls_well_below_its_start():
-    torch.set_num_threads(1)
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)  # see test_policy_ldp._one_torch_thread
+    try:
+        _overfit()
+    finally:
+        torch.set_num_threads(before)
+
+
+def _overfit():
     policy = make_policy(seed=0, cond_dropout_prob=0.0, guidance_scale=1.0)
     batch = train_batch(8, seed=1)
     start = _eval_loss(policy, batch)
