@@ -23,7 +23,7 @@ TEMPLATE = """---
 Planner for Efficient Robot Navigation and Collision Avoidance*; original code {{ code_url }}) is a local motion planner for a car-like
 (Ackermann) robot. A 1-D conditional U-Net denoises a sequence of {{ c.horizon }} future actions
 (speed m/s, steering rad) with DDPM, conditioned on the last {{ c.n_obs_steps }} observations of
-an egocentric laser costmap, the goal in the robot frame and a few points of the global A* path.
+{{ conditions_prose }}.
 The denoising uses classifier-free guidance,
 `eps = eps(A, k) + omega * (eps(A, O, k) - eps(A, k))`, with a learned null embedding for the
 unconditional branch, and a sample scale beta on the sampling noise. The robot executes
@@ -73,7 +73,7 @@ weight decay {{ c.optimizer_weight_decay }}, {{ c.scheduler_name }} schedule wit
 ## Use
 
 ```bash
-pip install lerobot_policy_ldp lerobot_env_ldp
+# install the plugins lerobot_policy_ldp and lerobot_env_ldp (ldp-hub repository: policies/, envs/)
 lerobot-eval --policy.path={{ repo_id or "<this repo>" }} --env.type=ldp --env.task=static \\
   --eval.n_episodes=10 --eval.batch_size=1 --policy.device=cpu
 # a faster sampler at evaluation, independent of training:
@@ -113,8 +113,20 @@ def make_model_card(
         )
         if on
     ]
+    prose = [
+        text
+        for text, on in (
+            ("an egocentric laser costmap", c.use_costmap),
+            ("the goal in the robot frame", c.use_goal),
+            ("the robot's speed and steering", c.use_motion_state),
+            ("a few points of the global A* path", c.use_global_path),
+        )
+        if on
+    ]
+    conditions_prose = ", ".join(prose[:-1]) + (" and " if len(prose) > 1 else "") + prose[-1]
     if not c.use_global_path:
         conditions.append("(w/o GP ablation)")
+        conditions_prose += " (no global path: the paper's w/o GP ablation)"
     card = ModelCard.from_template(
         card_data,
         template_str=TEMPLATE,
@@ -124,6 +136,7 @@ def make_model_card(
         code_url=CODE_URL,
         replan_s=round(0.4 * c.n_action_steps, 2),
         conditions=", ".join(conditions),
+        conditions_prose=conditions_prose,
         down_dims=tuple(c.down_dims),
         n_params=f"{n['total_trainable']:,}",
         n_unet=f"{n['unet']:,}",
