@@ -70,7 +70,9 @@ def test_local_expert_trapped_in_maze_where_global_succeeds():
     glob = run_episode(env, make_expert("mppi", "global"), "maze", "global", 2, record=False)
     assert local.outcome == "stuck", local
     assert glob.outcome == "success", glob
-    assert glob.path_length >= glob.shortest_path_length * 0.99
+    # (the A* "shortest feasible" length is on the 0.5 m-inflated grid: the robot may cut
+    # corners and drive less than it, so only the order of magnitude is checked)
+    assert 0.8 * glob.shortest_path_length < glob.path_length < 3 * glob.shortest_path_length
 
 
 def test_summarize_spl():
