@@ -16,6 +16,7 @@ import math
 import time
 from collections import deque
 from dataclasses import dataclass
+from fractions import Fraction
 
 import gymnasium as gym
 import numpy as np
@@ -30,6 +31,19 @@ from .sim.robot import Robot, bicycle_step
 from .sim.scenarios import check_scenario, check_split, custom_episode, make_episode
 from .sim.sensors import CostmapSensor
 from .sim.world import World
+
+class FrameRate(np.float64):
+    """A float frame rate (a numpy float, as gymnasium's checker asks) that video writers
+    taking a Fraction (PyAV, through LeRobot's eval videos) also accept: 2.5 Hz is not an int."""
+
+    @property
+    def numerator(self) -> int:
+        return Fraction(float(self)).limit_denominator(1000).numerator
+
+    @property
+    def denominator(self) -> int:
+        return Fraction(float(self)).limit_denominator(1000).denominator
+
 
 RESET_OPTIONS = ("episode_index", "layout")
 # Options that wrappers of other libraries pass through and that mean nothing here.
@@ -46,7 +60,7 @@ class LDPNavEnv(gym.Env):
             raise ValueError(f"unknown render_mode {render_mode!r}; valid: [None, 'rgb_array']")
         self.render_mode = render_mode
         self.params = p = SimParams.from_options(**options)
-        self.metadata = {**self.metadata, "render_fps": 1.0 / p.dt}
+        self.metadata = {**self.metadata, "render_fps": FrameRate(1.0 / p.dt)}
         self.task = self.task_description = f"navigate to the goal ({scenario} scenario)"
         self.sensor = CostmapSensor(p.n_beams, p.laser_range, p.costmap_size, p.costmap_extent, p.robot_length, p.robot_width)
         self.state_names = STATE_NAMES
