@@ -1,28 +1,28 @@
-"""`ldp-hub demo`: the main job on embedded defaults (local files, no network, no GPU).
+"""`ldp-hub demo`: the whole pipeline on embedded defaults (local files, no network, no GPU).
 
-It rolls the reference controller out on fixed test episodes of all four scenarios and
-writes a report: the metrics table in the paper's format, metrics.json, and one animated
-GIF per scenario. It prints the report's path.
+1. generates a small two-preference expert dataset (static, dynamic, maze) with its card;
+2. evaluates the shipped pretrained LDP (fast sampler), the global expert and the reference
+   controller on all four scenarios with the benchmark harness (same seeds for all);
+3. writes a report (Markdown: the table, the bar charts, the trajectory overlays and a GIF
+   per scenario) and prints its path.
+Without a shipped checkpoint (a source checkout before training) the LDP row is skipped and
+the report says so.
 """
 
 from __future__ import annotations
 
-import json
 import logging
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import draccus
-import imageio.v2 as imageio
-from tqdm import tqdm
 
 from lerobot_env_ldp import SCENARIOS
-from lerobot_env_ldp.sim.scenarios import check_scenario
 
-from .experts.pure_pursuit import PurePursuit
-from .metrics import markdown_table, summarize
-from .rollout import run_episodes
+from .benchmark import BenchmarkConfig, run as run_benchmark
+from .pretrained import PRETRAINED_LDP, pretrained_spec
 
 log = logging.getLogger(__name__)
 
@@ -30,47 +30,79 @@ log = logging.getLogger(__name__)
 @dataclass
 class DemoConfig:
     output_dir: Path = Path("outputs/demo")
+    episodes: int = 12  # test episodes per scenario and policy
+    dataset_episodes: int = 2  # per (scenario, preference) of the small dataset
+    workers: int = 2
     scenarios: list[str] = field(default_factory=lambda: list(SCENARIOS))
-    episodes: int = 20  # test episodes per scenario
-    gif_seed: int = 0  # which episode of each scenario is animated
+    with_expert: bool = True
+    with_reference: bool = True
 
 
 def main(argv: list[str]) -> int:
     cfg = draccus.parse(DemoConfig, args=argv)
-    for sc in cfg.scenarios:
-        check_scenario(sc)
-    if cfg.episodes <= 0:
-        raise SystemExit(f"--episodes must be positive, got {cfg.episodes}")
-    cfg.output_dir.mkdir(parents=True, exist_ok=True)
+    if cfg.episodes <= 0 or cfg.dataset_episodes <= 0:
+        raise SystemExit(f"--episodes and --dataset_episodes must be positive, got {cfg.episodes}, {cfg.dataset_episodes}")
     start = time.perf_counter()
-    controller = PurePursuit()
-    rows, gifs = {}, {}
-    with tqdm(total=cfg.episodes * len(cfg.scenarios), desc="demo episodes", unit="ep") as bar:
-        for sc in cfg.scenarios:
-            rollouts = run_episodes(sc, range(cfg.episodes), controller, record_seeds={cfg.gif_seed}, progress=bar)
-            rows[f"reference controller, {sc}"] = summarize([r.result for r in rollouts])
-            frames = next(r.frames for r in rollouts if r.frames is not None)
-            gif = cfg.output_dir / f"{sc}.gif"
-            imageio.mimsave(gif, frames[::1], duration=1000 / 2.5 / 4, loop=0)  # 4x real time
-            gifs[sc] = gif.name
-    table = markdown_table(rows, title="controller, scenario")
+    out = cfg.output_dir
+    out.mkdir(parents=True, exist_ok=True)
+
+    from .generate import GenerateConfig, generate
+
+    data_root = out / "dataset"
+    t0 = time.perf_counter()
+    generate(GenerateConfig(episodes=cfg.dataset_episodes, root=str(data_root), repo_id="local/ldp_nav_demo",
+                            workers=cfg.workers, overwrite=data_root.exists()))
+    gen_s = time.perf_counter() - t0
+
+    policies = []
+    has_ldp = (PRETRAINED_LDP / "config.json").exists()
+    if has_ldp:
+        policies.append(pretrained_spec(fast=True))
+    if cfg.with_expert:
+        policies.append("expert:global")
+    if cfg.with_reference:
+        policies.append("pure_pursuit")
+    bench_dir = out / "benchmark"
+    if bench_dir.exists():
+        shutil.rmtree(bench_dir)
+    bench = BenchmarkConfig(policies=policies, scenarios=cfg.scenarios, episodes=cfg.episodes, batch_size=cfg.episodes,
+                            workers=cfg.workers, gif_seeds=[0], overlay_seed=0, output_dir=bench_dir)
+    run_benchmark(bench)
     wall = time.perf_counter() - start
-    report = cfg.output_dir / "report.md"
+
+    table = (bench_dir / "table.md").read_text()
     lines = [
         "# ldp-hub demo report",
         "",
-        f"Reference controller (pure pursuit on the A* path with a costmap safety check), {cfg.episodes} "
-        "test episodes per scenario (seeds 0..n-1). Rates with Wilson 95% intervals; time over successful "
-        "episodes and SPL (Anderson et al. 2018) with bootstrap 95% intervals.",
+        f"Everything below was produced by `ldp-hub demo` in {wall:.0f} s on this machine "
+        f"(dataset generation {gen_s:.0f} s).",
         "",
-        table,
+        "## Dataset",
         "",
-        f"Wall time: {wall:.1f} s. Reproduce: `ldp-hub demo --episodes={cfg.episodes}`.",
+        f"A small two-preference expert dataset: `{data_root}` ({cfg.dataset_episodes} episodes per scenario and "
+        "preference), LeRobotDataset v3; its card is [dataset/README.md](dataset/README.md). Load it with "
+        f"`LeRobotDataset('local/ldp_nav_demo', root='{data_root}')`.",
+        "",
+        "## Evaluation",
+        "",
+        ("Policies: the shipped pretrained LDP (fast sampler), the global-preference MPPI expert and the "
+         "reference controller." if has_ldp else
+         "**No shipped LDP checkpoint was found in ldp_hub/pretrained/ldp: its row is missing.** "
+         "Policies: the global-preference MPPI expert and the reference controller."),
+        "",
+        table.replace("### ", "### scenario: "),
+        "",
+        "## Plots",
         "",
     ]
-    lines += [f"## {sc}\n\n![{sc}]({name})\n" for sc, name in gifs.items()]
+    lines += [f"![{m}](benchmark/bar_{m}.png)" for m in ("success", "collision", "stuck", "time", "spl")]
+    lines += ["", "## Episodes", ""]
+    for sc in cfg.scenarios:
+        lines.append(f"### {sc}\n\n![overlay {sc}](benchmark/overlay_{sc}.png)\n")
+        for g in sorted(p.name for p in bench_dir.glob(f"gif_*_{sc}_0.gif")):
+            lines.append(f"![{g}](benchmark/{g})")
+        lines.append("")
+    report = out / "report.md"
     report.write_text("\n".join(lines))
-    (cfg.output_dir / "metrics.json").write_text(json.dumps(rows, indent=2))
-    print(table)
     print(f"report: {report.resolve()}")
     return 0

@@ -1,0 +1,18 @@
+"""The pretrained LDP shipped inside the package (see ldp/README.md, its model card).
+
+    from lerobot_policy_ldp import LdpPolicy
+    policy = LdpPolicy.from_pretrained(PRETRAINED_LDP)   # or HUB_ID when online
+"""
+
+from pathlib import Path
+
+PRETRAINED_LDP = Path(__file__).resolve().parent / "ldp"
+HUB_ID = "ldp-hub/ldp-nav"
+# The fast sampler setting of the benchmark (DDIM, few steps, guided).
+FAST_SAMPLER = {"sampler": "DDIM", "num_inference_steps": 10}
+
+
+def pretrained_spec(fast: bool = True) -> str:
+    """A benchmark policy spec for the shipped checkpoint, with the fast sampler or DDPM-100."""
+    overrides = FAST_SAMPLER if fast else {"sampler": "DDPM", "num_inference_steps": 100}
+    return f"{PRETRAINED_LDP}@" + ",".join(f"{k}={v}" for k, v in overrides.items())
