@@ -49,8 +49,10 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 GENERATOR_VERSION = "1.0.0"
-SCENARIOS = ("static", "dynamic", "maze", "zigzag")
-PREFERENCES = ("local", "global")
+from lerobot_env_ldp import SCENARIOS  # noqa: E402
+
+from .experts.base import PREFERENCES  # noqa: E402
+
 PREFERENCE_ID = {"local": 0, "global": 1}
 ATTEMPT_STRIDE = 2**20  # slots per (scenario, preference) job are limited to this
 KEEP_MODES = ("success", "all")
