@@ -3,9 +3,10 @@
 A policy spec (the benchmark's --policies entries) names one of:
     pure_pursuit                  the reference controller
     expert:<preference>           the privileged MPPI expert, preference local or global
-    <folder or Hub id>[@k=v,...]  a LeRobot checkpoint (any policy type whose plugin is
-                                  installed), with optional config overrides, e.g.
-                                  ldp_hub/pretrained/ldp@sampler=DDIM,num_inference_steps=10
+    <folder or Hub id>[@k=v;...]  a LeRobot checkpoint (any policy type whose plugin is
+                                  installed), with optional config overrides separated by
+                                  ';' (a ',' would split the --policies list), e.g.
+                                  ldp_hub/pretrained/ldp@sampler=DDIM;num_inference_steps=10
 """
 
 from __future__ import annotations
@@ -89,7 +90,7 @@ class ExpertController(BatchController):
 
 def _parse_overrides(text: str) -> dict:
     out = {}
-    for item in filter(None, text.split(",")):
+    for item in filter(None, text.split(";")):
         if "=" not in item:
             raise ValueError(f"bad override {item!r} in a policy spec; expected key=value")
         k, v = item.split("=", 1)

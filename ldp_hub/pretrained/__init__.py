@@ -15,4 +15,4 @@ FAST_SAMPLER = {"sampler": "DDIM", "num_inference_steps": 10}
 def pretrained_spec(fast: bool = True) -> str:
     """A benchmark policy spec for the shipped checkpoint, with the fast sampler or DDPM-100."""
     overrides = FAST_SAMPLER if fast else {"sampler": "DDPM", "num_inference_steps": 100}
-    return f"{PRETRAINED_LDP}@" + ",".join(f"{k}={v}" for k, v in overrides.items())
+    return f"{PRETRAINED_LDP}@" + ";".join(f"{k}={v}" for k, v in overrides.items())

@@ -1,0 +1,70 @@
+"""Turn a lerobot-train checkpoint into the shipped pretrained LDP (ldp_hub/pretrained/ldp).
+
+    python -m ldp_hub.pretrained.package --checkpoint=outputs/train/ldp/checkpoints/last/pretrained_model \\
+        --training_note=outputs/train/ldp/TRAINING.md
+
+Training checkpoints hold two weight sets (the trained one and its EMA, 2 x 18.5 MB for the
+default size). The shipped folder keeps the EMA weights only (what sampling uses), with
+use_ema=false, so it stays under 25 MB; processors (normalisation stats) are copied as they
+are. The model card is the plugin's, followed by the training note (command, dataset, steps,
+hardware, final loss) and the measured results.
+"""
+
+from __future__ import annotations
+
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import draccus
+
+from . import PRETRAINED_LDP
+
+
+@dataclass
+class PackageConfig:
+    checkpoint: Path
+    output: Path = PRETRAINED_LDP
+    training_note: Path | None = None  # Markdown appended to the model card
+    results: Path | None = None  # Markdown (e.g. a benchmark table.md) appended as measured results
+
+
+def package(cfg: PackageConfig) -> Path:
+    from lerobot_policy_ldp import LdpPolicy
+
+    if not (cfg.checkpoint / "config.json").exists():
+        raise FileNotFoundError(f"{cfg.checkpoint} is not a LeRobot checkpoint folder (no config.json)")
+    trained = LdpPolicy.from_pretrained(cfg.checkpoint)
+    config = trained.config
+    config.use_ema = False
+    shipped = LdpPolicy(config)
+    shipped.model.load_state_dict(trained.sampling_model.state_dict())
+    tmp = cfg.output.with_name(cfg.output.name + ".tmp")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    shipped.save_pretrained(tmp)
+    for f in cfg.checkpoint.iterdir():
+        if f.name.startswith(("policy_preprocessor", "policy_postprocessor")):
+            shutil.copy2(f, tmp / f.name)
+    card = (tmp / "README.md").read_text() if (tmp / "README.md").exists() else "# LDP (pretrained)\n"
+    for extra in (cfg.training_note, cfg.results):
+        if extra is not None:
+            card += "\n" + Path(extra).read_text()
+    (tmp / "README.md").write_text(card)
+    if cfg.output.exists():
+        shutil.rmtree(cfg.output)
+    tmp.rename(cfg.output)
+    size = sum(f.stat().st_size for f in cfg.output.iterdir())
+    if size > 25 * 2**20:
+        raise RuntimeError(f"shipped checkpoint is {size / 2**20:.1f} MiB, over the 25 MiB budget")
+    print(f"shipped {cfg.output} ({size / 2**20:.1f} MiB)")
+    return cfg.output
+
+
+def main(argv: list[str] | None = None) -> int:
+    package(draccus.parse(PackageConfig, args=argv))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
