@@ -16,7 +16,6 @@ import numpy as np
 import lerobot_env_ldp  # noqa: F401  (registers the gym ids)
 from lerobot_env_ldp import GYM_IDS
 
-from .experts import make_expert
 
 OUTCOMES = ("success", "collision", "stuck")
 

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import lerobot_env_ldp
 from lerobot_env_ldp import GYM_IDS, SCENARIOS, LDPNavEnv, SimParams
 from lerobot_env_ldp.sim.sensors import FREE, OBSTACLE, ROBOT, UNKNOWN
 from lerobot_env_ldp.sim.world import Rect
