@@ -258,3 +258,15 @@ def test_original_settings_are_reachable():
     # Blind pedestrians: ORCA still sees the robot where it started.
     assert env.crowd.sim.get_agent_position(env.crowd.robot_agent).to_tuple() == pytest.approx(start)
     assert SimParams().dt == 0.4 and SimParams().max_steps == 200
+
+
+@pytest.mark.parametrize("scenario", ["static", "maze"])
+@pytest.mark.parametrize("resolution, offset", [(0.1, 0.5), (0.05, 0.0)])
+def test_clearance_grid_equals_the_capped_clearance(scenario, resolution, offset):
+    env = gym.make(GYM_IDS[scenario]).unwrapped
+    env.reset(seed=2)
+    world = env.episode.world
+    n = int(round(world.size / resolution)) + (1 if offset == 0 else 0)
+    c = (np.arange(n) + offset) * resolution
+    points = np.stack(np.meshgrid(c, c, indexing="ij"), axis=-1)
+    np.testing.assert_array_equal(world.clearance_grid(resolution, offset, 1.0), np.minimum(world.clearance(points), 1.0))

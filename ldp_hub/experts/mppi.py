@@ -80,8 +80,8 @@ class MPPIExpert(Expert):
         n = int(math.ceil(self.size / res)) + 1
         c = np.arange(n) * res
         gx, gy = np.meshgrid(c, c, indexing="ij")
-        pts = np.stack([gx, gy], axis=-1)
-        clear = privileged.world.clearance(pts)
+        # Capped at 1.5 m: beyond half-diagonal + obstacle_soft (0.91 m) no cost term changes.
+        clear = privileged.world.clearance_grid(res, offset=0.0, cutoff=1.5)[:n, :n]
         border = np.minimum(np.minimum(gx, self.size - gx), np.minimum(gy, self.size - gy))
         self.grid = np.minimum(clear, border).astype(np.float32)
         self.res, self.n = res, n
@@ -108,9 +108,7 @@ class MPPIExpert(Expert):
         """Shortest 8-connected distance to the goal over cells whose clearance exceeds the
         robot's half-width (inf where unreachable)."""
         n = int(round(self.size / res))
-        c = (np.arange(n) + 0.5) * res
-        gx, gy = np.meshgrid(c, c, indexing="ij")
-        ok = privileged.world.clearance(np.stack([gx, gy], axis=-1)) > privileged.params.robot_width / 2
+        ok = privileged.world.clearance_grid(res, offset=0.5, cutoff=1.0) > privileged.params.robot_width / 2
         goal_cell = np.clip((self.goal / res).astype(int), 0, n - 1)
         ok[goal_cell[0], goal_cell[1]] = True
         idx = np.arange(n * n).reshape(n, n)

@@ -28,9 +28,7 @@ class GlobalPlanner:
     def __init__(self, world: World, resolution: float, inflation: float, ped_radius: float):
         self.res = float(resolution)
         self.n = int(round(world.size / self.res))
-        centres = (np.arange(self.n) + 0.5) * self.res
-        gx, gy = np.meshgrid(centres, centres, indexing="ij")
-        clearance = world.clearance(np.stack([gx, gy], axis=-1))
+        clearance = world.clearance_grid(self.res, offset=0.5, cutoff=inflation + self.res)
         self.static_blocked = clearance < inflation
         # Cells that are truly occupied (not just inflated): never carved free.
         self.core_blocked = clearance < self.res

@@ -104,6 +104,32 @@ class World:
             np.minimum(out, ob.distance(points), out=out)
         return out
 
+    def clearance_grid(self, resolution: float, offset: float = 0.5, cutoff: float = 1.0) -> np.ndarray:
+        """clearance() at the points ((i + offset) * res, (j + offset) * res) of a grid over the
+        world, indexed [i, j], capped at `cutoff`: min(clearance, cutoff).
+
+        Each obstacle is evaluated only inside its bounding box grown by `cutoff`, which is
+        what makes a 0.05 m grid cheap (the full evaluation costs every obstacle x every cell).
+        """
+        n = int(round(self.size / resolution)) + (1 if offset == 0 else 0)
+        out = np.full((n, n), float(cutoff))
+        for ob in self.obstacles:
+            if isinstance(ob, Rect):
+                c = ob.corners()
+                lo, hi = c.min(axis=0) - cutoff, c.max(axis=0) + cutoff
+            else:
+                lo = np.array([ob.x, ob.y]) - ob.radius - cutoff
+                hi = np.array([ob.x, ob.y]) + ob.radius + cutoff
+            i0, j0 = np.maximum(np.floor(lo / resolution - offset).astype(int), 0)
+            i1, j1 = np.minimum(np.ceil(hi / resolution - offset).astype(int) + 1, n)
+            if i0 >= i1 or j0 >= j1:
+                continue
+            xs = (np.arange(i0, i1) + offset) * resolution
+            ys = (np.arange(j0, j1) + offset) * resolution
+            pts = np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1)
+            np.minimum(out[i0:i1, j0:j1], ob.distance(pts), out=out[i0:i1, j0:j1])
+        return out
+
     def inside(self, points: np.ndarray) -> np.ndarray:
         return (
             (points[..., 0] >= 0)
