@@ -35,6 +35,13 @@ from .base import GLOBAL_SWITCH_DISTANCE, GLOBAL_WAYPOINT, Expert, preference_ta
 COLLISION_COST = 1e4
 
 
+def _index(i: np.ndarray, n: int) -> np.ndarray:
+    """Clamp integer grid indices to [0, n) in place (np.clip's Python wrapper costs more
+    than the lookup on these small arrays)."""
+    np.maximum(i, 0, out=i)
+    return np.minimum(i, n - 1, out=i)
+
+
 @dataclass(frozen=True)
 class MPPIConfig:
     n_samples: int = 128
@@ -126,8 +133,8 @@ class MPPIExpert(Expert):
         return dist.reshape(n, n)
 
     def _geodesic(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        ix = np.clip((x / self.geo_res).astype(np.int64), 0, self.geo_n - 1)
-        iy = np.clip((y / self.geo_res).astype(np.int64), 0, self.geo_n - 1)
+        ix = _index((x / self.geo_res).astype(np.int64), self.geo_n)
+        iy = _index((y / self.geo_res).astype(np.int64), self.geo_n)
         d = self.geodesic[ix, iy]
         euclid = np.hypot(x - self.goal[0], y - self.goal[1])
         # Inside the blocked band the field is inf: fall back to a penalised straight line.
@@ -150,8 +157,8 @@ class MPPIExpert(Expert):
         return np.stack(seqs)
 
     def _clearance(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        ix = np.clip(np.rint(x / self.res).astype(np.int64), 0, self.n - 1)
-        iy = np.clip(np.rint(y / self.res).astype(np.int64), 0, self.n - 1)
+        ix = _index(np.rint(x / self.res).astype(np.int64), self.n)
+        iy = _index(np.rint(y / self.res).astype(np.int64), self.n)
         out = self.grid[ix, iy]
         outside = (x < 0) | (x > self.size) | (y < 0) | (y > self.size)
         return np.where(outside, -1.0, out)

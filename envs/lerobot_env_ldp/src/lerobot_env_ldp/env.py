@@ -130,8 +130,8 @@ class LDPNavEnv(gym.Env):
         if not np.isfinite(a).all():
             raise ValueError(f"action must be finite, got {a.tolist()} (NaN or inf)")
         p = self.params
-        v = float(np.clip(a[0], -p.max_speed, p.max_speed))
-        steer = float(np.clip(a[1], -p.max_steering, p.max_steering))
+        v = min(max(float(a[0]), -p.max_speed), p.max_speed)
+        steer = min(max(float(a[1]), -p.max_steering), p.max_steering)
         t0 = time.perf_counter()
         collided = self._drive(v, steer)
         t1 = time.perf_counter()

@@ -50,8 +50,7 @@ class GlobalPlanner:
         return np.isinf(self.weights)
 
     def cell(self, p: np.ndarray) -> tuple[int, int]:
-        i = np.clip((np.asarray(p) / self.res).astype(int), 0, self.n - 1)
-        return int(i[0]), int(i[1])
+        return (min(max(int(p[0] / self.res), 0), self.n - 1), min(max(int(p[1] / self.res), 0), self.n - 1))
 
     def update_pedestrians(self, ped_positions: np.ndarray) -> None:
         """A* weights = static obstacles + inflated pedestrian discs (inf = blocked)."""
