@@ -181,20 +181,17 @@ class MPPIExpert(Expert):
         """Cost of (K, H, 2) action sequences from state = (x, y, yaw, v, delta)."""
         cfg = self.cfg
         k, h, _ = u.shape
-        x = np.full(k, state[0])
-        y = np.full(k, state[1])
-        yaw = np.full(k, state[2])
-        xs = np.empty((k, h))
-        ys = np.empty((k, h))
-        yaws = np.empty((k, h))
         v, d = u[..., 0], u[..., 1]
         step = v * self.dt
         turn = step * np.tan(d) / self.wheelbase
-        for t in range(h):
-            x = x + step[:, t] * np.cos(yaw)
-            y = y + step[:, t] * np.sin(yaw)
-            yaw = yaw + turn[:, t]
-            xs[:, t], ys[:, t], yaws[:, t] = x, y, yaw
+        # The bicycle rollout as running sums (np.add.accumulate adds in sequence, so this is
+        # the step-by-step Euler loop to the last bit): yaw_t after t steps, and x, y moved
+        # along the yaw before each step.
+        yaw_all = np.add.accumulate(np.concatenate([np.full((k, 1), state[2]), turn], axis=1), axis=1)
+        before = yaw_all[:, :-1]
+        xs = np.add.accumulate(np.concatenate([np.full((k, 1), state[0]), step * np.cos(before)], axis=1), axis=1)[:, 1:]
+        ys = np.add.accumulate(np.concatenate([np.full((k, 1), state[1]), step * np.sin(before)], axis=1), axis=1)[:, 1:]
+        yaws = yaw_all[:, 1:]
         cos, sin = np.cos(yaws), np.sin(yaws)
         free = self._static_free(xs, ys, cos, sin)
         # A sequence is as bad as its first collision; later steps do not matter. Where the
