@@ -89,6 +89,9 @@ def run_job(spec: str, scenario: str, cfg: BenchmarkConfig, position: int = 0) -
     from .controllers import make_controller
 
     torch.set_num_threads(cfg.torch_threads)
+    # Stochastic samplers (DDPM, guided noise) draw from torch's generator: seed it per job
+    # so that the same command gives the same table.
+    torch.manual_seed(cfg.first_seed + SCENARIOS.index(scenario))
     start = time.perf_counter()
     controller = make_controller(spec, device=cfg.device)
     seeds = list(range(cfg.first_seed, cfg.first_seed + cfg.episodes))
