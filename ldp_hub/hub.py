@@ -51,6 +51,16 @@ class PushConfig:
     license: str = "apache-2.0"
 
 
+def _read_json(path: Path, missing: str) -> dict:
+    """JSON of path; HubError(missing) if absent, HubError naming the file if corrupt."""
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise HubError(missing) from None
+    except json.JSONDecodeError as err:
+        raise HubError(f"{path} is corrupt: {err}") from None
+
+
 def check_dataset_root(root: str | Path) -> dict:
     """A complete LeRobot v3 dataset written by ldp-hub: info.json, every data and episode
     file it lists, a complete sidecar. Returns info.json. Raises HubError otherwise."""
@@ -58,21 +68,11 @@ def check_dataset_root(root: str | Path) -> dict:
     if not root.is_dir():
         raise HubError(f"dataset root {root} does not exist or is not a directory")
     info_path = root / "meta" / "info.json"
-    try:
-        info = json.loads(info_path.read_text())
-    except FileNotFoundError:
-        raise HubError(f"{root} is not a LeRobot dataset: {info_path} is missing (partial root?)") from None
-    except json.JSONDecodeError as err:
-        raise HubError(f"{info_path} is corrupt: {err}") from None
+    info = _read_json(info_path, f"{root} is not a LeRobot dataset: {info_path} is missing (partial root?)")
     if info.get("codebase_version") != "v3.0":
         raise HubError(f"{root}: codebase_version {info.get('codebase_version')!r}, expected 'v3.0'")
     sidecar_path = root / "meta" / "ldp_generation.json"
-    try:
-        sidecar = json.loads(sidecar_path.read_text())
-    except FileNotFoundError:
-        raise HubError(f"{root}: {sidecar_path.name} is missing; finish the generation with `ldp-hub generate --resume=true`") from None
-    except json.JSONDecodeError as err:
-        raise HubError(f"{sidecar_path} is corrupt: {err}") from None
+    sidecar = _read_json(sidecar_path, f"{root}: {sidecar_path.name} is missing; finish the generation with `ldp-hub generate --resume=true`")
     if sidecar.get("status") != "complete" or (root / ".staging").exists() or (root / ".build").exists():
         raise HubError(f"{root} holds an unfinished generation; run `ldp-hub generate --resume=true` first")
     import pyarrow.parquet as pq

@@ -29,7 +29,6 @@ class GlobalPlanner:
         self.res = float(resolution)
         self.n = int(round(world.size / self.res))
         clearance = world.clearance_grid(self.res, offset=0.5, cutoff=inflation + self.res)
-        self.static_blocked = clearance < inflation
         # Cells that are truly occupied (not just inflated): never carved free.
         self.core_blocked = clearance < self.res
         self.inflation = float(inflation)
@@ -42,12 +41,8 @@ class GlobalPlanner:
         cx, cy = np.meshgrid(np.arange(-kc, kc + 1), np.arange(-kc, kc + 1), indexing="ij")
         keep = np.hypot(cx, cy) * self.res <= inflation
         self._carve_offsets = np.stack([cx[keep], cy[keep]], axis=1)
-        self.static_weights = np.where(self.static_blocked, np.inf, 1.0).astype(np.float32)
+        self.static_weights = np.where(clearance < inflation, np.inf, 1.0).astype(np.float32)
         self.weights = self.static_weights
-
-    @property
-    def blocked(self) -> np.ndarray:
-        return np.isinf(self.weights)
 
     def cell(self, p: np.ndarray) -> tuple[int, int]:
         return (min(max(int(p[0] / self.res), 0), self.n - 1), min(max(int(p[1] / self.res), 0), self.n - 1))
