@@ -45,13 +45,14 @@ from pathlib import Path
 
 import draccus
 import numpy as np
+from lerobot_env_ldp import SCENARIOS
+
+from .experts.base import PREFERENCES
+from .fast_stats import exact_fast_stats
 
 log = logging.getLogger(__name__)
 
 GENERATOR_VERSION = "1.0.0"
-from lerobot_env_ldp import SCENARIOS  # noqa: E402
-
-from .experts.base import PREFERENCES  # noqa: E402
 
 PREFERENCE_ID = {"local": 0, "global": 1}
 ATTEMPT_STRIDE = 2**20  # slots per (scenario, preference) job are limited to this
@@ -243,16 +244,23 @@ def load_staged(path: Path) -> tuple[dict, dict]:
 # --------------------------------------------------------------------------- writer
 @contextlib.contextmanager
 def fast_lerobot_writer():
-    """Two speed-ups of LeRobot's DatasetWriter that leave its output unchanged:
+    """Speed-ups of LeRobot's DatasetWriter that leave the data files unchanged:
     - image bytes are embedded in one batched call instead of one `datasets.map` call per
       row (about 1 s per 80-frame episode otherwise);
     - per-episode image statistics decode the PNG bytes handed over in the episode buffer
-      instead of reloading PNG files (the same sample indices and the same pixels)."""
+      instead of reloading PNG files (the same sample indices and the same pixels);
+    - the histogram and quantile loops of the statistics are vectorized and image means
+      are exact (`fast_stats`);
+    - the throw-away `datasets.Dataset` built per episode gets a random fingerprint
+      instead of a hash of its content (46 ms per episode; it is never cached)."""
+    from datasets import arrow_dataset
+    from datasets.fingerprint import generate_random_fingerprint
     from datasets.table import embed_table_storage
     from lerobot.datasets import compute_stats, dataset_writer
 
     original_embed = dataset_writer.embed_images
     original_sample = compute_stats.sample_images
+    original_fingerprint = arrow_dataset.generate_fingerprint
 
     def embed_batched(dataset):
         fmt = dataset.format
@@ -273,11 +281,14 @@ def fast_lerobot_writer():
     datasets.disable_progress_bars()
     dataset_writer.embed_images = embed_batched
     compute_stats.sample_images = sample_images
+    arrow_dataset.generate_fingerprint = lambda dataset: generate_random_fingerprint()
     try:
-        yield
+        with exact_fast_stats():
+            yield
     finally:
         dataset_writer.embed_images = original_embed
         compute_stats.sample_images = original_sample
+        arrow_dataset.generate_fingerprint = original_fingerprint
 
 
 def append_episode(ds, meta: dict, data: dict) -> None:

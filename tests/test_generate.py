@@ -142,10 +142,63 @@ def test_fast_writer_equals_lerobot_add_frame(tmp_path):
             with gen.fast_lerobot_writer():
                 gen.append_episode(ds, meta, data)
         ds.finalize()
-    for rel in ("data/chunk-000/file-000.parquet", "meta/episodes/chunk-000/file-000.parquet", "meta/tasks.parquet"):
+    for rel in ("data/chunk-000/file-000.parquet", "meta/tasks.parquet"):
         assert pq.read_table(roots["stock"] / rel).equals(pq.read_table(roots["fast"] / rel)), rel
-    for rel in ("meta/stats.json", "meta/info.json"):
-        assert json.loads((roots["stock"] / rel).read_text()) == json.loads((roots["fast"] / rel).read_text()), rel
+    # The costmap's mean and std are exact here (pixel counts in float64), while LeRobot's
+    # running float32 sums drift (its std by 8% on this episode; see ldp_hub/fast_stats.py):
+    # they are checked against the pixels. Everything else is bit-identical.
+    off = data["png_offsets"]
+    pixels = np.stack([np.asarray(PIL.Image.open(io.BytesIO(data["png"][off[i]:off[i + 1]].tobytes())))
+                       for i in range(meta["length"])]).astype(np.float64) / 255.0
+    exact = {"mean": pixels.mean(axis=(0, 1, 2)), "std": pixels.std(axis=(0, 1, 2))}
+    approx = {f"stats/{gen.COSTMAP_KEY}/{stat}": value for stat, value in exact.items()}
+    rel = "meta/episodes/chunk-000/file-000.parquet"
+    stock_eps, fast_eps = (pq.read_table(roots[m] / rel) for m in ("stock", "fast"))
+    assert stock_eps.column_names == fast_eps.column_names
+    for name in stock_eps.column_names:
+        if name in approx:
+            got = np.array(fast_eps[name].to_pylist(), float).ravel()
+            np.testing.assert_allclose(got, approx[name], rtol=1e-5)
+        else:
+            assert stock_eps[name].equals(fast_eps[name]), name
+    rel = "meta/info.json"
+    assert json.loads((roots["stock"] / rel).read_text()) == json.loads((roots["fast"] / rel).read_text()), rel
+    stock, fast = (json.loads((roots[m] / "meta/stats.json").read_text()) for m in ("stock", "fast"))
+    assert stock.keys() == fast.keys()
+    for key in stock:
+        for stat in stock[key]:
+            if f"stats/{key}/{stat}" in approx:
+                np.testing.assert_allclose(np.ravel(fast[key][stat]), approx[f"stats/{key}/{stat}"], rtol=1e-5)
+            else:
+                assert fast[key][stat] == stock[key][stat], (key, stat)
+
+
+def test_fast_stats_match_lerobot():
+    """Histograms and quantiles bit-identical; image mean and std exact (float64 counts)."""
+    from lerobot.datasets import compute_stats as cs
+
+    from ldp_hub.fast_stats import exact_fast_stats
+
+    rng = np.random.default_rng(0)
+    cases = [(rng.standard_normal((65, 200)).astype(np.float32), 0, False),
+             (rng.standard_normal((3, 2)).astype(np.float32), 0, False),
+             (np.ones((40, 1), np.float32), 0, False),
+             (rng.random((50, 1)) > 0.9, 0, False),
+             (rng.choice(np.array([0, 100, 200, 255], np.uint8), size=(20, 3, 84, 84)), (0, 2, 3), True),
+             (rng.integers(0, 256, size=(5, 3, 84, 84), dtype=np.uint8), (0, 2, 3), True)]
+    for array, axis, keepdims in cases:
+        ref = cs.get_feature_stats(array, axis=axis, keepdims=keepdims)
+        with exact_fast_stats():
+            new = cs.get_feature_stats(array, axis=axis, keepdims=keepdims)
+        assert ref.keys() == new.keys()
+        for stat in ref:
+            assert ref[stat].dtype == new[stat].dtype and ref[stat].shape == new[stat].shape, stat
+            if array.ndim == 4 and stat in ("mean", "std"):
+                exact = getattr(array.astype(np.float64), stat)(axis=(0, 2, 3), keepdims=True)
+                np.testing.assert_allclose(new[stat], exact, rtol=1e-6)
+            else:
+                np.testing.assert_array_equal(new[stat], ref[stat], err_msg=stat)
+    assert cs.get_feature_stats.__module__ == "lerobot.datasets.compute_stats"  # restored
 
 
 def test_keep_all_records_outcomes(tmp_path):
