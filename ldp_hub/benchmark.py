@@ -46,6 +46,9 @@ class BenchmarkConfig:
     workers: int = 1  # processes; each runs whole (policy, scenario) jobs
     device: str = "cpu"
     torch_threads: int = 1  # per worker
+    # LDP checkpoints: keep batch_size env slots busy (a finished episode's slot starts the next
+    # seed). false: waves that plan for done envs too until the wave ends, as lerobot-eval does.
+    stream: bool = True
     gif_seeds: list[int] = field(default_factory=lambda: [0])
     overlay_seed: int = 0
     output_dir: Path = Path("outputs/benchmark")
@@ -82,7 +85,6 @@ def _slug(text: str) -> str:
 
 def run_job(spec: str, scenario: str, cfg: BenchmarkConfig, position: int = 0) -> JobResult:
     import gymnasium as gym
-    import imageio.v2 as imageio
     import torch
     from lerobot.envs.utils import FreezeAfterEpisodeEnd
 
@@ -98,6 +100,9 @@ def run_job(spec: str, scenario: str, cfg: BenchmarkConfig, position: int = 0) -
     results, trajectories, gifs = [], {}, []
     want_gif = set(cfg.gif_seeds)
     bar = tqdm(total=len(seeds), desc=f"{spec[-30:]} / {scenario}", unit="ep", position=position, leave=False)
+    if controller.streams and cfg.stream:
+        _stream_episodes(controller, spec, scenario, cfg, seeds, results, trajectories, gifs, bar)
+        seeds = []  # done: skip the waves below
     for w in range(0, len(seeds), cfg.batch_size):
         wave = seeds[w : w + cfg.batch_size]
         vec = gym.vector.SyncVectorEnv(
@@ -108,7 +113,7 @@ def run_job(spec: str, scenario: str, cfg: BenchmarkConfig, position: int = 0) -
         done = np.zeros(len(wave), dtype=bool)
         frames = {i: [vec.envs[i].render()] for i, s in enumerate(wave) if s in want_gif}
         while not done.all():
-            action = np.asarray(controller.act(obs, info, vec), dtype=np.float32)
+            action = np.asarray(controller.act(obs, info, vec, active=~done), dtype=np.float32)
             if not np.isfinite(action).all():
                 raise ValueError(f"policy {spec!r} produced a non-finite action {action[~np.isfinite(action).all(1)][0]}")
             obs, _, term, trunc, info = vec.step(action)
@@ -117,22 +122,96 @@ def run_job(spec: str, scenario: str, cfg: BenchmarkConfig, position: int = 0) -
                     frames[i].append(vec.envs[i].render())
             for i in np.flatnonzero((term | trunc) & ~done):
                 done[i] = True
-                env = vec.envs[i].unwrapped
-                one = {k: info[k][i] for k in ("is_success", "is_collision", "is_stuck")}
-                results.append(EpisodeResult(scenario, wave[i], outcome_of(one), float(info["elapsed_time"][i]),
-                                             float(info["path_length"][i]), float(info["shortest_path_length"][i])))
-                if wave[i] == cfg.overlay_seed:
-                    trajectories[wave[i]] = [tuple(map(float, p)) for p in env.trajectory]
+                _record(scenario, wave[i], {k: info[k][i] for k in RESULT_KEYS}, vec.envs[i].unwrapped,
+                        cfg, results, trajectories)
                 bar.update(1)
         for i, fr in frames.items():
-            path = cfg.output_dir / f"gif_{_slug(spec)}_{scenario}_{wave[i]}.gif"
-            imageio.mimsave(path, fr, duration=100, loop=0)  # 4x real time
-            gifs.append(path.name)
+            gifs.append(_save_gif(cfg, spec, scenario, wave[i], fr))
         vec.close()
     bar.close()
     results.sort(key=lambda r: r.seed)
     return JobResult(spec, scenario, results, [1e3 * t for t in controller.plan_times], controller.plan_batch,
                      controller.settings, trajectories, gifs, time.perf_counter() - start)
+
+
+RESULT_KEYS = ("is_success", "is_collision", "is_stuck", "elapsed_time", "path_length", "shortest_path_length")
+
+
+def _record(scenario, seed, info, env, cfg, results, trajectories) -> None:
+    one = {k: info[k] for k in ("is_success", "is_collision", "is_stuck")}
+    results.append(EpisodeResult(scenario, int(seed), outcome_of(one), float(info["elapsed_time"]),
+                                 float(info["path_length"]), float(info["shortest_path_length"])))
+    if seed == cfg.overlay_seed:
+        trajectories[int(seed)] = [tuple(map(float, p)) for p in env.trajectory]
+
+
+def _save_gif(cfg, spec, scenario, seed, frames) -> str:
+    import imageio.v2 as imageio
+
+    path = cfg.output_dir / f"gif_{_slug(spec)}_{scenario}_{seed}.gif"
+    imageio.mimsave(path, frames, duration=100, loop=0)  # 4x real time
+    return path.name
+
+
+def _stack(items: list):
+    if isinstance(items[0], dict):
+        return {k: _stack([it[k] for it in items]) for k in items[0]}
+    return np.stack(items)
+
+
+def _stream_episodes(controller, spec, scenario, cfg, seeds, results, trajectories, gifs, bar) -> None:
+    """Run `seeds` on `batch_size` env slots; a slot whose episode ends starts the next seed,
+    so batched planning never waits on the slowest episode of a wave. New episodes start only
+    on every `plan_every`-th loop step, so all busy slots plan in the same batched call (a
+    plan's cost hardly grows with its batch: 0.2 s at 2 envs, 0.77 s at 25 for DDIM-10).
+    Each episode is the same env episode as in a wave (reset(seed) fixes it); only the batch
+    it plans in differs."""
+    import gymnasium as gym
+
+    envs = [gym.make(GYM_IDS[scenario], split=cfg.split, render_mode="rgb_array")
+            for _ in range(min(cfg.batch_size, len(seeds)))]
+    todo = iter(seeds)
+    seed_of: list[int | None] = [None] * len(envs)
+    obs: list = [None] * len(envs)
+    frames: dict[int, list] = {}
+
+    def start(slot: int) -> None:
+        seed_of[slot] = next(todo, None)
+        if seed_of[slot] is None:
+            return
+        obs[slot], _ = envs[slot].reset(seed=seed_of[slot], options={"lerobot_new_rollout": True})
+        controller.start_episode(slot)
+        if seed_of[slot] in cfg.gif_seeds:
+            frames[slot] = [envs[slot].render()]
+
+    idle = list(range(len(envs)))  # slots waiting for the next planning step
+    step = 0
+    while True:
+        if step % controller.plan_every == 0 or all(seed is None for seed in seed_of):
+            for slot in idle:
+                start(slot)
+            idle = []
+        active = [s for s in range(len(envs)) if seed_of[s] is not None]
+        if not active:
+            break
+        step += 1
+        tasks = [envs[s].unwrapped.task_description for s in active]
+        actions = np.asarray(controller.act_slots(active, _stack([obs[s] for s in active]), tasks), dtype=np.float32)
+        if not np.isfinite(actions).all():
+            raise ValueError(f"policy {spec!r} produced a non-finite action {actions[~np.isfinite(actions).all(1)][0]}")
+        for slot, action in zip(active, actions):
+            obs[slot], _, term, trunc, info = envs[slot].step(action)
+            if slot in frames:
+                frames[slot].append(envs[slot].render())
+            if term or trunc:
+                _record(scenario, seed_of[slot], info, envs[slot].unwrapped, cfg, results, trajectories)
+                if slot in frames:
+                    gifs.append(_save_gif(cfg, spec, scenario, seed_of[slot], frames.pop(slot)))
+                bar.update(1)
+                seed_of[slot] = None
+                idle.append(slot)
+    for env in envs:
+        env.close()
 
 
 def _versions() -> dict:

@@ -23,6 +23,7 @@ class BatchController:
 
     label: str
     settings: dict
+    streams = False  # True: supports start_episode/act_slots (see LeRobotController)
 
     def __init__(self):
         self.plan_times: list[float] = []  # seconds per planning call (the whole batch)
@@ -30,7 +31,7 @@ class BatchController:
 
     def reset(self, vec, seeds) -> None: ...
 
-    def act(self, obs: dict, info: dict, vec) -> np.ndarray: ...
+    def act(self, obs: dict, info: dict, vec, active: np.ndarray | None = None) -> np.ndarray: ...
 
     def _timed(self, fn, batch: int):
         t0 = time.perf_counter()
@@ -52,7 +53,7 @@ class PurePursuitController(BatchController):
     def reset(self, vec, seeds):
         self.inner.reset()
 
-    def act(self, obs, info, vec):
+    def act(self, obs, info, vec, active=None):
         return self._timed(lambda: self.inner.act(obs, info), len(obs["agent_pos"]))
 
 
@@ -75,17 +76,21 @@ class ExpertController(BatchController):
         for e, env, seed in zip(self.experts, vec.envs, seeds):
             e.reset(env.unwrapped.privileged(), int(seed))
 
-    def act(self, obs, info, vec):
+    def act(self, obs, info, vec, active=None):
+        """`active` (bool per env): envs already done get a zero action without planning."""
         def plan():
             out = []
             for i, (e, env) in enumerate(zip(self.experts, vec.envs)):
+                if active is not None and not active[i]:
+                    out.append(np.zeros(2, dtype=np.float32))
+                    continue
                 o = {"pixels": {"costmap": obs["pixels"]["costmap"][i]}, "agent_pos": obs["agent_pos"][i],
                      "environment_state": obs["environment_state"][i]}
                 inf = {k: v[i] for k, v in info.items() if not k.startswith("_") and isinstance(v, np.ndarray)}
                 out.append(e.act(o, inf, env.unwrapped.privileged()))
             return np.stack(out)
 
-        return self._timed(plan, len(self.experts))
+        return self._timed(plan, len(self.experts) if active is None else int(np.sum(active)))
 
 
 def _parse_overrides(text: str) -> dict:
@@ -141,9 +146,55 @@ class LeRobotController(BatchController):
                 "guidance_scale", "sample_scale", "n_obs_steps", "horizon", "n_action_steps", "unet_size")
         self.settings = {k: getattr(cfg, k) for k in keys if hasattr(cfg, k)}
         self.settings["path"] = path
+        # LDP plans from an observation history given with its To axis (no internal queues
+        # needed), so the benchmark can keep every env busy: a finished env starts the next
+        # seed at once instead of idling until the slowest env of its wave ends.
+        self.streams = cfg.type == "ldp"
+        if self.streams:
+            from collections import deque
+
+            self._obs_keys = list(cfg.required_inputs())
+            self.plan_every = cfg.n_action_steps
+            self._history: dict[int, deque] = {}
+            self._pending: dict[int, deque] = {}
+            self._deque = deque
 
     def reset(self, vec, seeds):
         self.policy.reset()
+
+    # ----- streaming (one slot per env, episodes start and end independently) -----
+    def start_episode(self, slot: int) -> None:
+        self._history[slot] = self._deque(maxlen=self.policy.config.n_obs_steps)
+        self._pending[slot] = self._deque()
+
+    def act_slots(self, slots: list[int], obs: dict, tasks: list[str]) -> np.ndarray:
+        """Actions for the envs in `slots` (obs stacked in that order). Envs whose chunk is used
+        up plan together in one batched call; the others pop their next queued action."""
+        from lerobot.envs.utils import preprocess_observation
+
+        batch = preprocess_observation(obs)
+        batch["task"] = tasks
+        batch = self.pre(batch)
+        for row, slot in enumerate(slots):
+            hist = self._history[slot]
+            step = {k: batch[k][row] for k in self._obs_keys}
+            while len(hist) < hist.maxlen - 1:  # a new episode: pad with its first observation
+                hist.append(step)
+            hist.append(step)
+        planning = [s for s in slots if not self._pending[s]]
+        if planning:
+            stacked = {k: self.torch.stack([self.torch.stack([h[k] for h in self._history[s]]) for s in planning])
+                       for k in self._obs_keys}
+            t0 = time.perf_counter()
+            with self.torch.inference_mode():
+                chunk = self.policy.predict_action_chunk(stacked)  # (b, n_action_steps, A), normalised
+            self.plan_times.append(time.perf_counter() - t0)
+            self.plan_batch.append(len(planning))
+            b, n, a = chunk.shape
+            actions = self.post(chunk.reshape(b * n, a)).reshape(b, n, a).cpu().numpy()
+            for s, acts in zip(planning, actions):
+                self._pending[s].extend(acts)
+        return np.stack([self._pending[s].popleft() for s in slots])
 
     def _queue_empty(self) -> bool:
         queues = getattr(self.policy, "_queues", None)
@@ -151,7 +202,8 @@ class LeRobotController(BatchController):
             return True
         return len(queues["action"]) == 0
 
-    def act(self, obs, info, vec):
+    def act(self, obs, info, vec, active=None):
+        """LeRobot's eval semantics: the whole wave plans together, done envs included."""
         from lerobot.envs.utils import preprocess_observation
 
         batch = preprocess_observation(obs)

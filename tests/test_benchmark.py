@@ -61,3 +61,27 @@ def test_bad_input_is_refused_before_any_episode(tmp_path, kw, message, monkeypa
 def test_cli_exit_code_on_bad_input(tmp_path, capsys):
     assert benchmark.main(["--scenarios=[forest]", f"--output_dir={tmp_path}"]) == 2
     assert "unknown scenario" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_ldp_streams_every_seed_once_and_reproducibly(tmp_path):
+    """LDP runs on env slots that start the next seed when an episode ends: every seed is
+    played once, on the same env episode as in waves, and the same command gives the same CSV."""
+    from ldp_hub.pretrained import PRETRAINED_LDP
+
+    spec = f"{PRETRAINED_LDP}@sampler=DDIM;num_inference_steps=2"
+    runs = {}
+    for name in ("a", "b"):
+        runs[name] = benchmark.run(config(tmp_path / name, policies=[spec, "pure_pursuit"], episodes=3, batch_size=2))
+    csv_a = (tmp_path / "a" / "episodes.csv").read_text()
+    assert csv_a == (tmp_path / "b" / "episodes.csv").read_text()
+    rows = [line.split(",") for line in csv_a.splitlines()[1:]]
+    ldp = {int(r[2]): r for r in rows if r[0] == spec}
+    wave = {int(r[2]): r for r in rows if r[0] == "pure_pursuit"}
+    assert sorted(ldp) == [0, 1, 2]
+    for seed in ldp:  # the same env episode: same shortest path
+        assert ldp[seed][6] == wave[seed][6]
+    m = runs["a"][spec]["dynamic"]
+    assert m["plans"] > 0 and m["settings"]["num_inference_steps"] == 2
+    assert (tmp_path / "a" / f"gif_{benchmark._slug(spec)}_dynamic_1.gif").exists()
+    assert m["success"] + m["collision"] + m["stuck"] == pytest.approx(1.0)
