@@ -92,7 +92,7 @@ LDP_WINDOWS = {  # To = 2 observations, T = 8 actions, 0.4 s apart
 
 def bench_loader(root: str, items: int = 200, workers: tuple[int, ...] = (0, 2)) -> list[dict]:
     """Items per second of LeRobotDataset with LDP's windows, LeRobot's reader against
-    ldp_hub.hub.install_fast_loader(), through a torch DataLoader (batch 1, shuffled with a
+    lerobot_policy_ldp.fast_loader (installed by LdpPolicy), through a torch DataLoader (batch 1, shuffled with a
     fixed seed) with 0 and 2 workers; the first 5 % of items are warm-up."""
     import torch
     from lerobot.datasets.lerobot_dataset import LeRobotDataset

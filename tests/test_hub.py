@@ -169,3 +169,22 @@ def test_fast_loader_gives_identical_items(dataset):
                 assert a[k].dtype == b[k].dtype and torch.equal(a[k], b[k]), k
             else:
                 assert a[k] == b[k], k
+
+
+@pytest.mark.parametrize("flag, installed", [(None, True), ("0", False)])
+def test_building_an_ldp_policy_installs_the_fast_loader(monkeypatch, flag, installed):
+    """So the plain `lerobot-train --policy.type=ldp` reads batches through it."""
+    from lerobot.datasets.dataset_reader import DatasetReader
+
+    from ldp_hub.bench_planner import _make_policy
+
+    if flag is None:
+        monkeypatch.delenv("LDP_FAST_LOADER", raising=False)
+    else:
+        monkeypatch.setenv("LDP_FAST_LOADER", flag)
+    hub.uninstall_fast_loader()
+    try:
+        _make_policy("small", seed=0)
+        assert getattr(DatasetReader, "_ldp_fast_loader", False) is installed
+    finally:
+        hub.uninstall_fast_loader()

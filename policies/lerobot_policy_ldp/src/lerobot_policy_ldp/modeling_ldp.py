@@ -31,6 +31,7 @@ from lerobot.policies.utils import populate_queues
 from lerobot.utils.constants import ACTION
 
 from .configuration_ldp import LdpConfig
+from .fast_loader import install_fast_loader, install_requested
 
 ACTION_IS_PAD = "action_is_pad"
 
@@ -402,6 +403,8 @@ class LdpPolicy(PreTrainedPolicy):
             self.ema_model = None
         self._queues: dict[str, deque] = {}
         self.reset()
+        if install_requested():  # lerobot-train builds the policy before its DataLoader
+            install_fast_loader()
 
     @property
     def sampling_model(self) -> LdpModel:
