@@ -171,6 +171,35 @@ def test_fast_loader_gives_identical_items(dataset):
                 assert a[k] == b[k], k
 
 
+def _reader_in_spawned_worker(blob):
+    import pickle
+
+    from lerobot.datasets.dataset_reader import DatasetReader
+
+    ds = pickle.loads(blob)
+    return getattr(DatasetReader, "_ldp_fast_loader", False), ds[3]["action"].numpy().tolist()
+
+
+def test_spawned_dataloader_workers_get_the_fast_loader(dataset):
+    """lerobot-train's DataLoader workers are spawned: unpickling the dataset installs it there."""
+    import multiprocessing as mp
+    import pickle
+
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset("test/ldp_nav", root=dataset, delta_timestamps={"action": [round(0.4 * i, 1) for i in range(-1, 7)]})
+    hub.uninstall_fast_loader()
+    stock = ds[3]["action"].numpy().tolist()
+    try:
+        hub.install_fast_loader()
+        with mp.get_context("spawn").Pool(1) as pool:
+            assert pool.apply(_reader_in_spawned_worker, (pickle.dumps(ds),)) == (True, stock)
+    finally:
+        hub.uninstall_fast_loader()
+    with mp.get_context("spawn").Pool(1) as pool:
+        assert pool.apply(_reader_in_spawned_worker, (pickle.dumps(ds),)) == (False, stock)
+
+
 @pytest.mark.parametrize("flag, installed", [(None, True), ("0", False)])
 def test_building_an_ldp_policy_installs_the_fast_loader(monkeypatch, flag, installed):
     """So the plain `lerobot-train --policy.type=ldp` reads batches through it."""

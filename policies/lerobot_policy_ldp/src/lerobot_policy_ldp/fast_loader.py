@@ -85,7 +85,23 @@ def install_fast_loader() -> bool:
     cls._query_hf_dataset = _query_hf_dataset
     cls._ldp_fast_loader = True
     cls._ldp_original_query = original
+    # lerobot-train's DataLoader workers are spawned: they unpickle the dataset in a fresh
+    # interpreter where this patch is absent. Pickled readers rebuild through `_restore`,
+    # which installs it there first.
+    cls.__reduce_ex__ = _reduce_reader
     return True
+
+
+def _reduce_reader(self, protocol):
+    state = {k: v for k, v in self.__dict__.items() if k != "_ldp_columns"}
+    return _restore, (type(self), state)
+
+
+def _restore(cls, state):
+    install_fast_loader()
+    obj = cls.__new__(cls)
+    obj.__dict__.update(state)
+    return obj
 
 
 def _open_image(cell: dict, pil_image, io):
@@ -101,3 +117,4 @@ def uninstall_fast_loader() -> None:
     if getattr(cls, "_ldp_fast_loader", False):
         cls._query_hf_dataset = cls._ldp_original_query
         cls._ldp_fast_loader = False
+        del cls.__reduce_ex__  # back to object's
