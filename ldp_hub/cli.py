@@ -15,6 +15,7 @@ COMMANDS = {
     "generate": ("ldp_hub.generate", "generate the expert dataset (LeRobotDataset v3)"),
     "push": ("ldp_hub.hub", "publish a generated dataset to the Hugging Face Hub"),
     "benchmark": ("ldp_hub.benchmark", "evaluate policies with the paper's metrics and protocol"),
+    "combine": ("ldp_hub.combine", "one table from several benchmark runs on the same seeds"),
     "bench-env": ("ldp_hub.bench_env", "time env.step per scenario, split by component"),
     "bench-planner": ("ldp_hub.bench_planner", "time LDP planning per sampler and U-Net size"),
     "bench-generate": ("ldp_hub.bench_generate", "time dataset generation (episodes/min, peak memory)"),

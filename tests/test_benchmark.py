@@ -85,3 +85,21 @@ def test_ldp_streams_every_seed_once_and_reproducibly(tmp_path):
     assert m["plans"] > 0 and m["settings"]["num_inference_steps"] == 2
     assert (tmp_path / "a" / f"gif_{benchmark._slug(spec)}_dynamic_1.gif").exists()
     assert m["success"] + m["collision"] + m["stuck"] == pytest.approx(1.0)
+
+
+def test_combine_recomputes_the_tables_of_separate_runs(tmp_path):
+    from ldp_hub import combine
+
+    a = benchmark.run(config(tmp_path / "a", episodes=3))
+    benchmark.run(config(tmp_path / "b", policies=["expert:global"], episodes=2))
+    out = combine.combine(combine.CombineConfig(runs=[str(tmp_path / "a"), str(tmp_path / "b")], output_dir=tmp_path / "c"))
+    for key in ("success", "success_ci", "spl", "spl_ci", "time"):
+        assert out["pure_pursuit"]["dynamic"][key] == a["pure_pursuit"]["dynamic"][key]
+    assert out["expert:global"]["dynamic"]["episodes"] == 2
+    paired = combine.combine(combine.CombineConfig(runs=[str(tmp_path / "a"), str(tmp_path / "b")],
+                                                   output_dir=tmp_path / "d", seeds_in_common=True))
+    assert paired["pure_pursuit"]["dynamic"]["episodes"] == 2 and paired["pure_pursuit"]["dynamic"]["seeds"] == [0, 1]
+    assert "| expert:global |" in (tmp_path / "c" / "table.md").read_text()
+    with pytest.raises(ValueError, match="appears in two runs"):
+        combine.combine(combine.CombineConfig(runs=[str(tmp_path / "a"), str(tmp_path / "a")], output_dir=tmp_path / "e"))
+    assert combine.main([f"--runs=[{tmp_path / 'nothing'}]", f"--output_dir={tmp_path / 'f'}"]) == 2

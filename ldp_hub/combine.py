@@ -1,0 +1,104 @@
+"""`ldp-hub combine`: one table from several `ldp-hub benchmark` runs on the same split.
+
+Expensive policies (LDP with DDPM-100) and cheap ones (experts) can run as separate benchmark
+runs, on the same fixed test seeds, and still be reported in one table. The metrics are
+recomputed from each run's episodes.csv with the benchmark's own formulas; the planning and
+wall times are those each run recorded. With --seeds_in_common=true every row keeps only the
+seeds that all runs played for its scenario (a paired comparison on the same episodes).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import draccus
+
+from .metrics import EpisodeResult, markdown_table, summarize
+
+
+@dataclass
+class CombineConfig:
+    runs: list[str] = field(default_factory=list)  # benchmark output dirs (results.json + episodes.csv)
+    output_dir: Path = Path("outputs/combined")
+    seeds_in_common: bool = False
+
+
+def _load_run(run: Path) -> tuple[dict, dict[tuple[str, str], list[EpisodeResult]]]:
+    meta_path, csv_path = run / "results.json", run / "episodes.csv"
+    for p in (meta_path, csv_path):
+        if not p.is_file():
+            raise ValueError(f"{run} is not a benchmark output: {p.name} is missing")
+    meta = json.loads(meta_path.read_text())
+    rows: dict[tuple[str, str], list[EpisodeResult]] = {}
+    with open(csv_path, newline="") as f:
+        for r in csv.DictReader(f):
+            rows.setdefault((r["policy"], r["scenario"]), []).append(EpisodeResult(
+                r["scenario"], int(r["seed"]), r["outcome"], float(r["time_s"]),
+                float(r["path_length_m"]), float(r["shortest_path_length_m"])))
+    return meta, rows
+
+
+def combine(cfg: CombineConfig) -> dict:
+    if not cfg.runs:
+        raise ValueError("--runs is empty; give the output dirs of ldp-hub benchmark runs")
+    runs = [(Path(r), *_load_run(Path(r))) for r in cfg.runs]
+    splits = {meta["config"]["split"] for _, meta, _ in runs}
+    if len(splits) != 1:
+        raise ValueError(f"the runs use different splits {sorted(splits)}; combine runs of one split")
+    episodes: dict[tuple[str, str], list[EpisodeResult]] = {}
+    recorded: dict[tuple[str, str], dict] = {}
+    for run, meta, rows in runs:
+        for key, results in rows.items():
+            if key in episodes:
+                raise ValueError(f"policy {key[0]!r} on {key[1]} appears in two runs (second: {run})")
+            episodes[key] = results
+            recorded[key] = {**meta["results"][key[0]][key[1]], "run": str(run)}
+    scenarios = list(dict.fromkeys(sc for _, sc in episodes))
+    policies = list(dict.fromkeys(p for p, _ in episodes))
+    if cfg.seeds_in_common:
+        for sc in scenarios:
+            common = set.intersection(*({r.seed for r in res} for (p, s), res in episodes.items() if s == sc))
+            for key in [k for k in episodes if k[1] == sc]:
+                episodes[key] = [r for r in episodes[key] if r.seed in common]
+    summary: dict = {}
+    for (p, sc), results in episodes.items():
+        m = summarize(results)
+        m["seeds"] = [min(r.seed for r in results), max(r.seed for r in results)]
+        for k in ("plan_ms_median", "plan_ms_per_env_median", "plans", "wall_s", "settings", "run"):
+            m[k] = recorded[(p, sc)].get(k)
+        summary.setdefault(p, {})[sc] = m
+    lines = [f"Split {splits.pop()}; combined from {len(runs)} benchmark runs"
+             + (" on the seeds all of them played" if cfg.seeds_in_common else "")
+             + ". Rates: Wilson 95% intervals; time (successes only) and SPL: bootstrap 95% intervals.", ""]
+    for sc in scenarios:
+        rows = {p: summary[p][sc] for p in policies if sc in summary[p]}
+        lines += [f"### {sc}", "", markdown_table(rows, title="policy"), ""]
+    lines += ["### planning time and wall time (as each run recorded them)", "",
+              "| policy | scenario | seeds | plan ms (batch, median) | plan ms per env | wall s | run |", "|---|---|---|---|---|---|---|"]
+    fmt = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
+    for p in policies:
+        for sc in scenarios:
+            if sc in summary[p]:
+                m = summary[p][sc]
+                lines.append(f"| {p} | {sc} | {m['seeds'][0]}..{m['seeds'][1]} | {fmt(m['plan_ms_median'])} | "
+                             f"{fmt(m['plan_ms_per_env_median'])} | {fmt(m['wall_s'])} | {m['run']} |")
+    cfg.output_dir.mkdir(parents=True, exist_ok=True)
+    (cfg.output_dir / "table.md").write_text("\n".join(lines) + "\n")
+    (cfg.output_dir / "results.json").write_text(json.dumps({"runs": cfg.runs, "seeds_in_common": cfg.seeds_in_common,
+                                                             "results": summary}, indent=2))
+    return summary
+
+
+def main(argv: list[str]) -> int:
+    cfg = draccus.parse(CombineConfig, args=argv)
+    try:
+        combine(cfg)
+    except ValueError as err:
+        print(f"ldp-hub combine: {err}")
+        return 2
+    print((cfg.output_dir / "table.md").read_text())
+    print(f"outputs in {cfg.output_dir.resolve()}")
+    return 0
