@@ -473,3 +473,29 @@ def test_compile_model_keeps_the_state_dict_and_training_path():
     loss, _ = policy.forward(train_batch())
     assert torch.isfinite(loss)
     assert set(policy.state_dict()) == keys and not any("_orig_mod" in k for k in keys)
+
+
+@pytest.mark.parametrize("pooling", ["grid", "spatial_softmax"])
+def test_small_cnn_pooling_options(pooling):
+    """Both poolings give a (B, feature_dim) costmap feature; the grid one has the layout
+    (channels x grid x grid) in front of its linear layer."""
+    policy = make_policy(small_cnn_pooling=pooling)
+    enc = policy.model.costmap_encoder
+    x = torch.rand(3, 3, 84, 84)
+    assert enc(x).shape == (3, policy.config.costmap_feature_dim)
+    if pooling == "grid":
+        assert enc.out.in_features == policy.config.small_cnn_channels[-1] * policy.config.small_cnn_grid**2
+
+
+def test_warm_start_copies_matching_weights(tmp_path):
+    from ldp_hub.pretrained.warm_start import WarmStartConfig, warm_start
+
+    old = make_policy(small_cnn_pooling="spatial_softmax")
+    old.save_pretrained(tmp_path / "old")
+    report = warm_start(WarmStartConfig(checkpoint=tmp_path / "old", output=tmp_path / "new",
+                                        overrides={"small_cnn_pooling": "grid"},
+                                        source_overrides={"small_cnn_pooling": "spatial_softmax"}))
+    assert report["fresh"] == [k for k in report["fresh"] if k.endswith("costmap_encoder.out.weight")]
+    new = LdpPolicy.from_pretrained(tmp_path / "new")
+    assert new.config.small_cnn_pooling == "grid"
+    assert torch.equal(new.model.unet.state_dict()["final_conv.1.weight"], old.model.unet.state_dict()["final_conv.1.weight"])

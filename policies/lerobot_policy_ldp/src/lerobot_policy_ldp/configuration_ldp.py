@@ -91,6 +91,13 @@ class LdpConfig(PreTrainedConfig):
     costmap_feature_dim: int = 16  # per frame, as the original
     small_cnn_channels: tuple[int, ...] = (16, 32, 32)
     spatial_softmax_num_keypoints: int = 32
+    # How the small CNN pools its last feature map: "grid" (average over a grid x grid layout,
+    # flattened, then a linear layer) or "spatial_softmax" (keypoints, as Diffusion Policy and
+    # the original's ResNet). With spatial softmax the small CNN's features hardly varied
+    # between costmaps after 4000 CPU steps (std 0.01-0.02 across a batch), so the planner
+    # was blind to obstacles; the grid keeps where the obstacles are.
+    small_cnn_pooling: str = "grid"
+    small_cnn_grid: int = 6
 
     # U-Net (lerobot's DiffusionConditionalUnet1d).
     unet_size: str = "small"  # "small" | "original" | "custom" (then down_dims is required)
@@ -198,6 +205,10 @@ class LdpConfig(PreTrainedConfig):
             e.append(f"costmap_encoder={self.costmap_encoder!r} is not one of {list(COSTMAP_ENCODERS)}.")
         if self.costmap_feature_dim < 1 or self.spatial_softmax_num_keypoints < 1:
             e.append("costmap_feature_dim and spatial_softmax_num_keypoints must be >= 1.")
+        if self.small_cnn_pooling not in ("grid", "spatial_softmax"):
+            e.append(f"small_cnn_pooling={self.small_cnn_pooling!r} is not one of ['grid', 'spatial_softmax'].")
+        if self.small_cnn_grid < 1:
+            e.append(f"small_cnn_grid={self.small_cnn_grid} must be >= 1.")
         if not self.small_cnn_channels or any(c < 1 for c in self.small_cnn_channels):
             e.append(f"small_cnn_channels={self.small_cnn_channels} must be a non-empty list of positive ints.")
         if any(d < 1 or d % self.n_groups for d in self.down_dims):

@@ -74,12 +74,14 @@ def _groups(channels: int, preferred: int = 8) -> int:
 
 
 class SmallCostmapEncoder(nn.Module):
-    """A CPU-cheap conv encoder: 3 strided convs (GroupNorm, Mish), spatial softmax, linear.
+    """A CPU-cheap conv encoder: 3 strided convs (GroupNorm, Mish), then a grid average pool
+    (or spatial softmax), flattened, and a linear layer.
 
     The costmap's channels are identical copies of one 4-level map, so their mean is the input.
     """
 
-    def __init__(self, image_shape: tuple[int, ...], channels: tuple[int, ...], num_kp: int, feature_dim: int):
+    def __init__(self, image_shape: tuple[int, ...], channels: tuple[int, ...], num_kp: int, feature_dim: int,
+                 pooling: str = "grid", grid: int = 6):
         super().__init__()
         layers: list[nn.Module] = []
         c_in = 1
@@ -90,8 +92,12 @@ class SmallCostmapEncoder(nn.Module):
         self.backbone = nn.Sequential(*layers)
         with torch.no_grad():
             fmap = self.backbone(torch.zeros(1, 1, *image_shape[1:])).shape[1:]
-        self.pool = SpatialSoftmax(tuple(fmap), num_kp=num_kp)
-        self.out = nn.Linear(2 * num_kp, feature_dim)
+        if pooling == "grid":
+            self.pool = nn.AdaptiveAvgPool2d(grid)
+            self.out = nn.Linear(fmap[0] * grid * grid, feature_dim)
+        else:
+            self.pool = SpatialSoftmax(tuple(fmap), num_kp=num_kp)
+            self.out = nn.Linear(2 * num_kp, feature_dim)
 
     def forward(self, x: Tensor) -> Tensor:
         x = x.mean(dim=1, keepdim=True) * 2.0 - 1.0  # [0, 1] levels -> [-1, 1]
@@ -134,7 +140,7 @@ class LdpModel(nn.Module):
             if config.costmap_encoder == "small_cnn":
                 self.costmap_encoder = SmallCostmapEncoder(
                     shape, tuple(config.small_cnn_channels), config.spatial_softmax_num_keypoints,
-                    config.costmap_feature_dim,
+                    config.costmap_feature_dim, config.small_cnn_pooling, config.small_cnn_grid,
                 )
             else:
                 self.costmap_encoder = ResNetCostmapEncoder(
