@@ -52,10 +52,19 @@ def combine(cfg: CombineConfig) -> dict:
     recorded: dict[tuple[str, str], dict] = {}
     for run, meta, rows in runs:
         for key, results in rows.items():
-            if key in episodes:
-                raise ValueError(f"policy {key[0]!r} on {key[1]} appears in two runs (second: {run})")
-            episodes[key] = results
-            recorded[key] = {**meta["results"][key[0]][key[1]], "run": str(run)}
+            m = {**meta["results"][key[0]][key[1]], "run": str(run)}
+            if key in episodes:  # the same policy over more seeds: extend, never double-count
+                overlap = {r.seed for r in episodes[key]} & {r.seed for r in results}
+                if overlap:
+                    raise ValueError(f"policy {key[0]!r} on {key[1]} played seeds {sorted(overlap)[:5]} in two runs "
+                                     f"(second: {run})")
+                episodes[key] = sorted(episodes[key] + results, key=lambda r: r.seed)
+                prev = recorded[key]
+                m = {**m, "run": f"{prev['run']} + {run}", "wall_s": prev["wall_s"] + m["wall_s"],
+                     "plans": prev["plans"] + m["plans"]}
+            else:
+                episodes[key] = results
+            recorded[key] = m
     scenarios = list(dict.fromkeys(sc for _, sc in episodes))
     policies = list(dict.fromkeys(p for p, _ in episodes))
     if cfg.seeds_in_common:
@@ -67,6 +76,7 @@ def combine(cfg: CombineConfig) -> dict:
     for (p, sc), results in episodes.items():
         m = summarize(results)
         m["seeds"] = [min(r.seed for r in results), max(r.seed for r in results)]
+        m["episodes_played"] = len(results)
         for k in ("plan_ms_median", "plan_ms_per_env_median", "plans", "wall_s", "settings", "run"):
             m[k] = recorded[(p, sc)].get(k)
         summary.setdefault(p, {})[sc] = m

@@ -100,6 +100,9 @@ def test_combine_recomputes_the_tables_of_separate_runs(tmp_path):
                                                    output_dir=tmp_path / "d", seeds_in_common=True))
     assert paired["pure_pursuit"]["dynamic"]["episodes"] == 2 and paired["pure_pursuit"]["dynamic"]["seeds"] == [0, 1]
     assert "| expert:global |" in (tmp_path / "c" / "table.md").read_text()
-    with pytest.raises(ValueError, match="appears in two runs"):
+    benchmark.run(config(tmp_path / "g", policies=["expert:global"], episodes=2, first_seed=2))
+    more = combine.combine(combine.CombineConfig(runs=[str(tmp_path / "b"), str(tmp_path / "g")], output_dir=tmp_path / "h"))
+    assert more["expert:global"]["dynamic"]["episodes"] == 4 and more["expert:global"]["dynamic"]["seeds"] == [0, 3]
+    with pytest.raises(ValueError, match="in two runs"):
         combine.combine(combine.CombineConfig(runs=[str(tmp_path / "a"), str(tmp_path / "a")], output_dir=tmp_path / "e"))
     assert combine.main([f"--runs=[{tmp_path / 'nothing'}]", f"--output_dir={tmp_path / 'f'}"]) == 2
