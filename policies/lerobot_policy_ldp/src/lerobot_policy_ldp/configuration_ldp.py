@@ -5,7 +5,7 @@ epsilon prediction, To=2 / T=8 / Ta=4, AdamW 1e-4, cosine schedule with 500 warm
 EMA weights for evaluation) with two deliberate differences, both one flag away:
   - the U-Net is CPU-sized (`unet_size="small"`, down dims (64, 128, 256));
     `--policy.unet_size=original` gives the original (256, 512, 1024);
-  - the costmap encoder is a small CNN (`costmap_encoder="small_cnn"`);
+  - the costmap encoder is a small CNN (`costmap_encoder="small_cnn"`, grid-pooled by default);
     `--policy.costmap_encoder=resnet18` gives the original ResNet-18 with GroupNorm and spatial softmax.
 Classifier-free guidance (the paper's omega and beta) is trained through condition dropout.
 """
