@@ -84,9 +84,7 @@ def _slug(text: str) -> str:
 
 
 def run_job(spec: str, scenario: str, cfg: BenchmarkConfig, position: int = 0) -> JobResult:
-    import gymnasium as gym
     import torch
-    from lerobot.envs.utils import FreezeAfterEpisodeEnd
 
     from .controllers import make_controller
 
@@ -98,36 +96,9 @@ def run_job(spec: str, scenario: str, cfg: BenchmarkConfig, position: int = 0) -
     controller = make_controller(spec, device=cfg.device)
     seeds = list(range(cfg.first_seed, cfg.first_seed + cfg.episodes))
     results, trajectories, gifs = [], {}, []
-    want_gif = set(cfg.gif_seeds)
     bar = tqdm(total=len(seeds), desc=f"{spec[-30:]} / {scenario}", unit="ep", position=position, leave=False)
-    if controller.streams and cfg.stream:
-        _stream_episodes(controller, spec, scenario, cfg, seeds, results, trajectories, gifs, bar)
-        seeds = []  # done: skip the waves below
-    for w in range(0, len(seeds), cfg.batch_size):
-        wave = seeds[w : w + cfg.batch_size]
-        vec = gym.vector.SyncVectorEnv(
-            [lambda: FreezeAfterEpisodeEnd(gym.make(GYM_IDS[scenario], split=cfg.split, render_mode="rgb_array")) for _ in wave]
-        )
-        obs, info = vec.reset(seed=wave, options={"lerobot_new_rollout": True})
-        controller.reset(vec, wave)
-        done = np.zeros(len(wave), dtype=bool)
-        frames = {i: [vec.envs[i].render()] for i, s in enumerate(wave) if s in want_gif}
-        while not done.all():
-            action = np.asarray(controller.act(obs, info, vec, active=~done), dtype=np.float32)
-            if not np.isfinite(action).all():
-                raise ValueError(f"policy {spec!r} produced a non-finite action {action[~np.isfinite(action).all(1)][0]}")
-            obs, _, term, trunc, info = vec.step(action)
-            for i in frames:
-                if not done[i]:
-                    frames[i].append(vec.envs[i].render())
-            for i in np.flatnonzero((term | trunc) & ~done):
-                done[i] = True
-                _record(scenario, wave[i], {k: info[k][i] for k in RESULT_KEYS}, vec.envs[i].unwrapped,
-                        cfg, results, trajectories)
-                bar.update(1)
-        for i, fr in frames.items():
-            gifs.append(_save_gif(cfg, spec, scenario, wave[i], fr))
-        vec.close()
+    episodes = _stream_episodes if controller.streams and cfg.stream else _wave_episodes
+    episodes(controller, spec, scenario, cfg, seeds, results, trajectories, gifs, bar)
     bar.close()
     results.sort(key=lambda r: r.seed)
     return JobResult(spec, scenario, results, [1e3 * t for t in controller.plan_times], controller.plan_batch,
@@ -138,8 +109,7 @@ RESULT_KEYS = ("is_success", "is_collision", "is_stuck", "elapsed_time", "path_l
 
 
 def _record(scenario, seed, info, env, cfg, results, trajectories) -> None:
-    one = {k: info[k] for k in ("is_success", "is_collision", "is_stuck")}
-    results.append(EpisodeResult(scenario, int(seed), outcome_of(one), float(info["elapsed_time"]),
+    results.append(EpisodeResult(scenario, int(seed), outcome_of(info), float(info["elapsed_time"]),
                                  float(info["path_length"]), float(info["shortest_path_length"])))
     if seed == cfg.overlay_seed:
         trajectories[int(seed)] = [tuple(map(float, p)) for p in env.trajectory]
@@ -157,6 +127,43 @@ def _stack(items: list):
     if isinstance(items[0], dict):
         return {k: _stack([it[k] for it in items]) for k in items[0]}
     return np.stack(items)
+
+
+def _check_finite(spec: str, actions: np.ndarray) -> None:
+    if not np.isfinite(actions).all():
+        raise ValueError(f"policy {spec!r} produced a non-finite action {actions[~np.isfinite(actions).all(1)][0]}")
+
+
+def _wave_episodes(controller, spec, scenario, cfg, seeds, results, trajectories, gifs, bar) -> None:
+    """Run `seeds` in waves of `batch_size` envs stepped together until all of a wave are done
+    (lerobot-eval's semantics: a LeRobot policy plans for the whole wave in one call)."""
+    import gymnasium as gym
+    from lerobot.envs.utils import FreezeAfterEpisodeEnd
+
+    for w in range(0, len(seeds), cfg.batch_size):
+        wave = seeds[w : w + cfg.batch_size]
+        vec = gym.vector.SyncVectorEnv(
+            [lambda: FreezeAfterEpisodeEnd(gym.make(GYM_IDS[scenario], split=cfg.split, render_mode="rgb_array")) for _ in wave]
+        )
+        obs, info = vec.reset(seed=wave, options={"lerobot_new_rollout": True})
+        controller.reset(vec, wave)
+        done = np.zeros(len(wave), dtype=bool)
+        frames = {i: [vec.envs[i].render()] for i, s in enumerate(wave) if s in cfg.gif_seeds}
+        while not done.all():
+            action = np.asarray(controller.act(obs, info, vec, active=~done), dtype=np.float32)
+            _check_finite(spec, action)
+            obs, _, term, trunc, info = vec.step(action)
+            for i in frames:
+                if not done[i]:
+                    frames[i].append(vec.envs[i].render())
+            for i in np.flatnonzero((term | trunc) & ~done):
+                done[i] = True
+                _record(scenario, wave[i], {k: info[k][i] for k in RESULT_KEYS}, vec.envs[i].unwrapped,
+                        cfg, results, trajectories)
+                bar.update(1)
+        for i, fr in frames.items():
+            gifs.append(_save_gif(cfg, spec, scenario, wave[i], fr))
+        vec.close()
 
 
 def _stream_episodes(controller, spec, scenario, cfg, seeds, results, trajectories, gifs, bar) -> None:
@@ -197,8 +204,7 @@ def _stream_episodes(controller, spec, scenario, cfg, seeds, results, trajectori
         step += 1
         tasks = [envs[s].unwrapped.task_description for s in active]
         actions = np.asarray(controller.act_slots(active, _stack([obs[s] for s in active]), tasks), dtype=np.float32)
-        if not np.isfinite(actions).all():
-            raise ValueError(f"policy {spec!r} produced a non-finite action {actions[~np.isfinite(actions).all(1)][0]}")
+        _check_finite(spec, actions)
         for slot, action in zip(active, actions):
             obs[slot], _, term, trunc, info = envs[slot].step(action)
             if slot in frames:
