@@ -108,11 +108,16 @@ def run_job(spec: str, scenario: str, cfg: BenchmarkConfig, position: int = 0) -
 RESULT_KEYS = ("is_success", "is_collision", "is_stuck", "elapsed_time", "path_length", "shortest_path_length")
 
 
-def _record(scenario, seed, info, env, cfg, results, trajectories) -> None:
+def _record(scenario, seed, info, env, cfg, results, trajectories, bar) -> None:
+    """Store one finished episode and advance the progress bar, which shows the running rates."""
     results.append(EpisodeResult(scenario, int(seed), outcome_of(info), float(info["elapsed_time"]),
                                  float(info["path_length"]), float(info["shortest_path_length"])))
     if seed == cfg.overlay_seed:
         trajectories[int(seed)] = [tuple(map(float, p)) for p in env.trajectory]
+    n = len(results)
+    rates = {o[:4]: sum(r.outcome == o for r in results) / n for o in ("success", "collision", "stuck")}
+    bar.set_postfix_str(" ".join(f"{k} {v:.0%}" for k, v in rates.items()), refresh=False)
+    bar.update(1)
 
 
 def _save_gif(cfg, spec, scenario, seed, frames) -> str:
@@ -159,8 +164,7 @@ def _wave_episodes(controller, spec, scenario, cfg, seeds, results, trajectories
             for i in np.flatnonzero((term | trunc) & ~done):
                 done[i] = True
                 _record(scenario, wave[i], {k: info[k][i] for k in RESULT_KEYS}, vec.envs[i].unwrapped,
-                        cfg, results, trajectories)
-                bar.update(1)
+                        cfg, results, trajectories, bar)
         for i, fr in frames.items():
             gifs.append(_save_gif(cfg, spec, scenario, wave[i], fr))
         vec.close()
@@ -210,10 +214,9 @@ def _stream_episodes(controller, spec, scenario, cfg, seeds, results, trajectori
             if slot in frames:
                 frames[slot].append(envs[slot].render())
             if term or trunc:
-                _record(scenario, seed_of[slot], info, envs[slot].unwrapped, cfg, results, trajectories)
+                _record(scenario, seed_of[slot], info, envs[slot].unwrapped, cfg, results, trajectories, bar)
                 if slot in frames:
                     gifs.append(_save_gif(cfg, spec, scenario, seed_of[slot], frames.pop(slot)))
-                bar.update(1)
                 seed_of[slot] = None
                 idle.append(slot)
     for env in envs:

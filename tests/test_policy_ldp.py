@@ -499,3 +499,29 @@ def test_warm_start_copies_matching_weights(tmp_path):
     new = LdpPolicy.from_pretrained(tmp_path / "new")
     assert new.config.small_cnn_pooling == "grid"
     assert torch.equal(new.model.unet.state_dict()["final_conv.1.weight"], old.model.unet.state_dict()["final_conv.1.weight"])
+
+
+def test_warm_start_to_motion_state_keeps_the_trained_function(tmp_path):
+    """Adding (speed, steering) to the conditioning: the warm-started U-Net predicts exactly
+    what the checkpoint predicted, whatever the new inputs, until training weights them."""
+    from ldp_hub.pretrained.warm_start import WarmStartConfig, warm_start
+
+    old = make_policy()
+    old.save_pretrained(tmp_path / "old")
+    report = warm_start(WarmStartConfig(checkpoint=tmp_path / "old", output=tmp_path / "new",
+                                        overrides={"use_motion_state": True}))
+    assert report["fresh"] == []
+    new = LdpPolicy.from_pretrained(tmp_path / "new")
+    assert new.config.use_motion_state and new.model.global_cond_dim == old.model.global_cond_dim + 4
+    assert "step1/motion1" in new.model.conditioning_layout()
+    batch = obs_batch(b=3, seed=1)
+    x, t = torch.randn(3, 8, 2), torch.tensor([3, 50, 99])
+    with torch.no_grad():
+        for model in (old.model, new.model):
+            model.eval()
+        want = old.model.unet(x, t, global_cond=old.model.global_conditioning(batch))
+        got = new.model.unet(x, t, global_cond=new.model.global_conditioning(batch))
+        torch.testing.assert_close(got, want)
+        null_got = new.model.unet(x, t, global_cond=new.model.null_conditioning(3))
+        null_want = old.model.unet(x, t, global_cond=old.model.null_conditioning(3))
+        torch.testing.assert_close(null_got, null_want)

@@ -2,6 +2,11 @@
 shape match, keep the new layers at their initialisation, and write a folder that
 `lerobot-train --policy.path=...` fine-tunes.
 
+A change of the conditioning (e.g. use_motion_state: true) widens the U-Net's FiLM layers and
+the null embedding: their trained columns are moved to the new layout and the new inputs'
+columns start at zero, so the warm-started network computes exactly what the checkpoint did
+until training gives the new inputs a weight.
+
     python -m ldp_hub.pretrained.warm_start --checkpoint=outputs/train/ldp/checkpoints/last/pretrained_model \\
         --output=outputs/train/ldp_grid_init --overrides='{small_cnn_pooling: grid}'
 
@@ -46,6 +51,11 @@ def warm_start(cfg: WarmStartConfig) -> dict:
     old = trained.state_dict()
     new = policy.state_dict()
     copied = {k: v for k, v in old.items() if k in new and new[k].shape == v.shape and k != "ema_step"}
+    copied.update(_widened_conditioning(old, new, trained.model, policy.model, skip=copied))
+    for key in new:  # a checkpoint saved without EMA weights: the EMA starts from the weights
+        twin = key.removeprefix("ema_") if key.startswith("ema_model.") else None
+        if twin and key not in copied and twin in copied:
+            copied[key] = copied[twin]
     policy.load_state_dict({**new, **copied})
     fresh = sorted(k for k in new if k not in copied and k != "ema_step")
     policy.save_pretrained(cfg.output)
@@ -55,6 +65,36 @@ def warm_start(cfg: WarmStartConfig) -> dict:
     report = {"copied": len(copied), "fresh": fresh}
     print(f"warm start in {cfg.output}: {len(copied)} tensors copied, new: {fresh}")
     return report
+
+
+def _widened_conditioning(old: dict, new: dict, old_model, new_model, skip: dict) -> dict:
+    """The null embedding and the FiLM input weights of `old`, remapped column by column to the
+    conditioning layout of `new_model`; columns of inputs the old model lacked are zero."""
+    import torch
+
+    old_layout, new_layout = old_model.conditioning_layout(), new_model.conditioning_layout()
+    if old_layout == new_layout:
+        return {}
+    old_index = {name: i for i, name in enumerate(old_layout)}
+    src = torch.tensor([old_index.get(name, -1) for name in new_layout])
+    keep = src >= 0
+
+    def remap(old_cols, n_new: int):
+        out = old_cols.new_zeros((*old_cols.shape[:-1], n_new))
+        out[..., keep] = old_cols[..., src[keep]]
+        return out
+
+    n_old, n_new = len(old_layout), len(new_layout)
+    out = {}
+    for key, value in old.items():
+        if key in skip or key not in new:
+            continue
+        if key.endswith("null_cond") and value.shape[-1] == n_old:
+            out[key] = remap(value, n_new)
+        elif key.endswith("cond_encoder.1.weight") and new[key].shape[-1] - value.shape[-1] == n_new - n_old:
+            emb = value.shape[-1] - n_old  # the diffusion-step embedding comes first
+            out[key] = torch.cat([value[:, :emb], remap(value[:, emb:], n_new)], dim=-1)
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -235,6 +235,20 @@ class LdpModel(nn.Module):
             parts.append(batch[c.path_key])
         return torch.cat(parts, dim=-1).flatten(start_dim=1)
 
+    def conditioning_layout(self) -> list[str]:
+        """A name per column of global_conditioning(), e.g. "step1/motion0", in its order."""
+        c, feats = self.config, self.config.input_features or {}
+        parts: list[tuple[str, int]] = []
+        if c.use_costmap:
+            parts.append(("costmap", c.costmap_feature_dim))
+        if c.use_goal:
+            parts.append(("goal", c.goal_dim))
+        if c.use_motion_state:
+            parts.append(("motion", 2))
+        if c.use_global_path:
+            parts.append(("path", int(feats[c.path_key].shape[0])))
+        return [f"step{s}/{name}{i}" for s in range(c.n_obs_steps) for name, n in parts for i in range(n)]
+
     def null_conditioning(self, batch_size: int) -> Tensor:
         return self.null_cond.unsqueeze(0).expand(batch_size, -1)
 
