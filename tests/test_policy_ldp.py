@@ -525,3 +525,27 @@ def test_warm_start_to_motion_state_keeps_the_trained_function(tmp_path):
         null_got = new.model.unet(x, t, global_cond=new.model.null_conditioning(3))
         null_want = old.model.unet(x, t, global_cond=old.model.null_conditioning(3))
         torch.testing.assert_close(null_got, null_want)
+
+
+def test_package_ships_ema_weights_and_inference_overrides(tmp_path):
+    """The shipped folder: the EMA weights as the model (use_ema off), the processors, and the
+    inference settings the card was measured with; network-changing overrides are refused."""
+    from ldp_hub.pretrained.package import PackageConfig, package
+
+    trained = make_policy(use_ema=True)
+    with torch.no_grad():
+        for p in trained.ema_model.parameters():
+            p.add_(0.5)
+    trained.save_pretrained(tmp_path / "ckpt")
+    (tmp_path / "note.md").write_text("## How this checkpoint was trained\nlerobot-train ...\n")
+    out = package(PackageConfig(checkpoint=tmp_path / "ckpt", output=tmp_path / "shipped",
+                                training_note=tmp_path / "note.md", overrides={"n_action_steps": 2}))
+    shipped = LdpPolicy.from_pretrained(out)
+    assert shipped.config.n_action_steps == 2 and not shipped.config.use_ema
+    for name, p in shipped.model.named_parameters():
+        assert torch.equal(p, dict(trained.ema_model.named_parameters())[name])
+    assert "How this checkpoint was trained" in (out / "README.md").read_text()
+    with pytest.raises(ValueError, match="would change the trained network"):
+        package(PackageConfig(checkpoint=tmp_path / "ckpt", output=tmp_path / "x", overrides={"horizon": 16}))
+    with pytest.raises(ValueError, match="n_action_steps=8"):
+        package(PackageConfig(checkpoint=tmp_path / "ckpt", output=tmp_path / "y", overrides={"n_action_steps": 8}))

@@ -13,7 +13,7 @@ hardware, final loss) and the measured results.
 from __future__ import annotations
 
 import shutil
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import draccus
@@ -27,6 +27,12 @@ class PackageConfig:
     output: Path = PRETRAINED_LDP
     training_note: Path | None = None  # Markdown appended to the model card
     results: Path | None = None  # Markdown (e.g. a benchmark table.md) appended as measured results
+    # LdpConfig inference fields stored in the shipped config (e.g. {n_action_steps: 2}): the
+    # setting the card's results were measured with, so lerobot-eval and from_pretrained get it
+    overrides: dict = field(default_factory=dict)
+
+
+INFERENCE_FIELDS = ("n_action_steps", "sampler", "num_inference_steps", "guidance_scale", "sample_scale", "ddim_eta")
 
 
 def package(cfg: PackageConfig) -> Path:
@@ -34,9 +40,15 @@ def package(cfg: PackageConfig) -> Path:
 
     if not (cfg.checkpoint / "config.json").exists():
         raise FileNotFoundError(f"{cfg.checkpoint} is not a LeRobot checkpoint folder (no config.json)")
+    not_inference = sorted(set(cfg.overrides) - set(INFERENCE_FIELDS))
+    if not_inference:
+        raise ValueError(f"overrides {not_inference} would change the trained network; allowed: {list(INFERENCE_FIELDS)}")
     trained = LdpPolicy.from_pretrained(cfg.checkpoint)
     config = trained.config
     config.use_ema = False
+    for key, value in cfg.overrides.items():
+        setattr(config, key, value)
+    config.__post_init__()  # validates the new values (e.g. n_action_steps <= horizon - To + 1)
     shipped = LdpPolicy(config)
     shipped.model.load_state_dict(trained.sampling_model.state_dict())
     tmp = cfg.output.with_name(cfg.output.name + ".tmp")

@@ -77,7 +77,8 @@ weight decay {{ c.optimizer_weight_decay }}, {{ c.scheduler_name }} schedule wit
 lerobot-eval --policy.path={{ repo_id or "<this repo>" }} --env.type=ldp --env.task=static \\
   --eval.n_episodes=10 --eval.batch_size=1 --policy.device=cpu
 # a faster sampler at evaluation, independent of training:
-#   --policy.sampler=DDIM --policy.num_inference_steps=10 --policy.guidance_scale=1.5
+#   --policy.sampler=DDIM --policy.num_inference_steps=5 --policy.guidance_scale=1.5
+# replanning every Ta steps: --policy.n_action_steps=4 is the paper's setting
 ```
 
 ```python
