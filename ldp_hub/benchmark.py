@@ -115,8 +115,9 @@ def _record(scenario, seed, info, env, cfg, results, trajectories, bar) -> None:
     if seed == cfg.overlay_seed:
         trajectories[int(seed)] = [tuple(map(float, p)) for p in env.trajectory]
     n = len(results)
-    rates = {o[:4]: sum(r.outcome == o for r in results) / n for o in ("success", "collision", "stuck")}
-    bar.set_postfix_str(" ".join(f"{k} {v:.0%}" for k, v in rates.items()), refresh=False)
+    shares = (f"{label} {sum(r.outcome == o for r in results) / n:.0%}"
+              for label, o in (("succ", "success"), ("coll", "collision"), ("stuck", "stuck")))
+    bar.set_postfix_str(" ".join(shares), refresh=False)
     bar.update(1)
 
 

@@ -106,3 +106,18 @@ def test_combine_recomputes_the_tables_of_separate_runs(tmp_path):
     with pytest.raises(ValueError, match="in two runs"):
         combine.combine(combine.CombineConfig(runs=[str(tmp_path / "a"), str(tmp_path / "a")], output_dir=tmp_path / "e"))
     assert combine.main([f"--runs=[{tmp_path / 'nothing'}]", f"--output_dir={tmp_path / 'f'}"]) == 2
+
+
+def test_progress_bar_shows_the_running_rates(tmp_path):
+    import io
+
+    from tqdm import tqdm
+
+    bar = tqdm(total=3, file=io.StringIO())
+    results, cfg = [], config(tmp_path)
+    for outcome in ("is_success", "is_collision", "is_success"):
+        info = {k: k == outcome for k in ("is_success", "is_collision", "is_stuck")}
+        info.update(elapsed_time=10.0, path_length=5.0, shortest_path_length=4.0)
+        benchmark._record("static", 10 + len(results), info, None, cfg, results, {}, bar)  # not the overlay seed
+    assert bar.n == 3 and bar.postfix == "succ 67% coll 33% stuck 0%"
+    assert [r.outcome for r in results] == ["success", "collision", "success"]

@@ -1,7 +1,7 @@
 """Turn a lerobot-train checkpoint into the shipped pretrained LDP (ldp_hub/pretrained/ldp).
 
     python -m ldp_hub.pretrained.package --checkpoint=outputs/train/ldp/checkpoints/last/pretrained_model \\
-        --training_note=outputs/train/ldp/TRAINING.md
+        --training_note=outputs/train/ldp/TRAINING.md --overrides='{n_action_steps: 2}'
 
 Training checkpoints hold two weight sets (the trained one and its EMA, 2 x 18.5 MB for the
 default size). The shipped folder keeps the EMA weights only (what sampling uses), with

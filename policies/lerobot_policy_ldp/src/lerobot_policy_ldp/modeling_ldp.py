@@ -134,7 +134,6 @@ class LdpModel(nn.Module):
         super().__init__()
         self.config = config
         feats = config.input_features or {}
-        per_step = 0
         if config.use_costmap:
             shape = tuple(feats[config.costmap_key].shape)
             if config.costmap_encoder == "small_cnn":
@@ -146,13 +145,7 @@ class LdpModel(nn.Module):
                 self.costmap_encoder = ResNetCostmapEncoder(
                     config.costmap_key, shape, config.spatial_softmax_num_keypoints, config.costmap_feature_dim
                 )
-            per_step += config.costmap_feature_dim
-        if config.use_goal:
-            per_step += config.goal_dim
-        if config.use_motion_state:
-            per_step += 2
-        if config.use_global_path:
-            per_step += int(feats[config.path_key].shape[0])
+        per_step = sum(width for _, width in self.condition_parts())
         self.cond_dim_per_step = per_step
         self.global_cond_dim = per_step * config.n_obs_steps
         # Replaces the whole observation conditioning in the unconditional branch eps(A, k).
@@ -235,8 +228,9 @@ class LdpModel(nn.Module):
             parts.append(batch[c.path_key])
         return torch.cat(parts, dim=-1).flatten(start_dim=1)
 
-    def conditioning_layout(self) -> list[str]:
-        """A name per column of global_conditioning(), e.g. "step1/motion0", in its order."""
+    def condition_parts(self) -> list[tuple[str, int]]:
+        """(name, width) of each part of one observation step's conditioning, in the order
+        global_conditioning() concatenates them."""
         c, feats = self.config, self.config.input_features or {}
         parts: list[tuple[str, int]] = []
         if c.use_costmap:
@@ -247,7 +241,12 @@ class LdpModel(nn.Module):
             parts.append(("motion", 2))
         if c.use_global_path:
             parts.append(("path", int(feats[c.path_key].shape[0])))
-        return [f"step{s}/{name}{i}" for s in range(c.n_obs_steps) for name, n in parts for i in range(n)]
+        return parts
+
+    def conditioning_layout(self) -> list[str]:
+        """A name per column of global_conditioning(), e.g. "step1/motion0", in its order."""
+        parts = self.condition_parts()
+        return [f"step{s}/{name}{i}" for s in range(self.config.n_obs_steps) for name, n in parts for i in range(n)]
 
     def null_conditioning(self, batch_size: int) -> Tensor:
         return self.null_cond.unsqueeze(0).expand(batch_size, -1)
