@@ -32,7 +32,10 @@ class PackageConfig:
     overrides: dict = field(default_factory=dict)
 
 
-INFERENCE_FIELDS = ("n_action_steps", "sampler", "num_inference_steps", "guidance_scale", "sample_scale", "ddim_eta")
+INFERENCE_FIELDS = (
+    "n_action_steps", "sampler", "num_inference_steps", "guidance_scale", "sample_scale", "ddim_eta",
+    "num_candidates", "candidate_check_steps", "candidate_margin", "candidate_substeps",
+)
 
 
 def package(cfg: PackageConfig) -> Path:

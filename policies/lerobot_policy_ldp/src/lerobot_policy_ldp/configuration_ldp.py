@@ -130,6 +130,23 @@ class LdpConfig(PreTrainedConfig):
     cond_dropout_prob: float = 0.1  # trains the unconditional (null-embedding) branch
     sample_scale: float = 1.0  # beta
 
+    # Candidate plans (a departure, off by default: the paper executes its one sample). With
+    # num_candidates = K > 1, K plans are sampled per observation and the first whose footprint,
+    # rolled out with the bicycle model, stays clear of the latest costmap's obstacle pixels over
+    # candidate_check_steps steps is executed (see candidates.py). The robot and costmap fields
+    # below must describe the env and dataset (defaults: lerobot_env_ldp's); action_low/high are
+    # the physical action bounds that the action's min-max normalisation maps to [-1, 1].
+    num_candidates: int = 1
+    candidate_check_steps: int | None = None  # plan steps checked from the current one; None: to the horizon's end
+    candidate_margin: float = 0.1  # metres added around the footprint (obstacle pixels dilated by it)
+    candidate_substeps: int = 2  # Euler sub-steps per control period in the roll-out
+    control_period: float = 0.4
+    robot_length: float = 1.0
+    robot_width: float = 0.7
+    wheelbase: float = 1.0
+    costmap_extent: float = 12.0  # metres across the costmap window
+    action_low: tuple[float, ...] = (-0.6, -0.785)  # (speed, steering)
+    action_high: tuple[float, ...] = (0.6, 0.785)
     # Loss.
     do_mask_loss_for_padding: bool = False
 
@@ -229,6 +246,10 @@ class LdpConfig(PreTrainedConfig):
                 f"num_inference_steps={self.num_inference_steps} must be in [1, num_train_timesteps="
                 f"{self.num_train_timesteps}] (or null for num_train_timesteps)."
             )
+        if self.num_candidates < 1:
+            e.append(f"num_candidates={self.num_candidates} must be >= 1 (1: the paper's single sample).")
+        if self.num_candidates > 1:
+            e.extend(self._candidate_errors())
         if self.clip_sample_range <= 0:
             e.append(f"clip_sample_range={self.clip_sample_range} must be > 0.")
         if not self.ddim_eta >= 0:
@@ -249,6 +270,38 @@ class LdpConfig(PreTrainedConfig):
         if self.optimizer_lr <= 0:
             e.append(f"optimizer_lr={self.optimizer_lr} must be > 0.")
         return e
+
+    def _candidate_errors(self) -> list[str]:
+        e: list[str] = []
+        max_steps = self.horizon - self.n_obs_steps + 1
+        if self.candidate_check_steps is not None and not (1 <= self.candidate_check_steps <= max_steps):
+            e.append(
+                f"candidate_check_steps={self.candidate_check_steps} must be in [1, horizon - n_obs_steps + 1 = "
+                f"{max_steps}] (or null for all of them)."
+            )
+        for name in ("control_period", "robot_length", "robot_width", "wheelbase", "costmap_extent"):
+            if not getattr(self, name) > 0:
+                e.append(f"{name}={getattr(self, name)} must be > 0.")
+        if self.candidate_margin < 0 or self.candidate_substeps < 1:
+            e.append(
+                f"candidate_margin={self.candidate_margin} must be >= 0 and candidate_substeps="
+                f"{self.candidate_substeps} >= 1."
+            )
+        if len(self.action_low) != 2 or len(self.action_high) != 2 or any(
+            lo >= hi for lo, hi in zip(self.action_low, self.action_high, strict=False)
+        ):
+            e.append(
+                f"action_low={tuple(self.action_low)} and action_high={tuple(self.action_high)} must be "
+                "(speed, steering) pairs with low < high."
+            )
+        if not self.use_costmap:
+            e.append("num_candidates > 1 checks the plans against the costmap: it needs use_costmap=true.")
+        return e
+
+    @property
+    def candidate_steps(self) -> int:
+        """Plan steps the candidate check rolls out, from the current step."""
+        return self.candidate_check_steps or self.horizon - self.n_obs_steps + 1
 
     # ----- features -----
     @property

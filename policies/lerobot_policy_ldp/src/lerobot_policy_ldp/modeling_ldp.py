@@ -30,6 +30,7 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.policies.utils import populate_queues
 from lerobot.utils.constants import ACTION
 
+from .candidates import FootprintChecker, choose_candidates
 from .configuration_ldp import LdpConfig
 from .fast_loader import install_fast_loader, install_requested
 
@@ -353,11 +354,47 @@ class LdpModel(nn.Module):
         return x
 
     def generate_actions(self, batch: dict[str, Tensor], noise=None, generator=None, **kw) -> Tensor:
-        """(B, n_action_steps, A): the executed part of the plan, starting at the current step."""
+        """(B, n_action_steps, A): the executed part of the plan, starting at the current step.
+
+        With num_candidates = K > 1, K plans per env are sampled in one call (`noise`, if
+        given, is (B * K, T, A), the K candidates of an env adjacent) and one is chosen by the
+        footprint check (candidates.py).
+        """
+        c = self.config
         cond = self.global_conditioning(batch)
+        k = c.num_candidates
+        if k > 1:
+            cond = cond.repeat_interleave(k, dim=0)
         plan = self.conditional_sample(cond, noise=noise, generator=generator, **kw)
-        start = self.config.n_obs_steps - 1
-        return plan[:, start : start + self.config.n_action_steps]
+        start = c.n_obs_steps - 1
+        if k > 1:
+            plan = self.choose_plan(plan.unflatten(0, (-1, k)), batch[c.costmap_key][:, -1])
+        return plan[:, start : start + c.n_action_steps]
+
+    def candidate_checker(self) -> FootprintChecker:
+        c = self.config
+        size = int((c.input_features or {})[c.costmap_key].shape[-1])
+        key = (size, c.costmap_extent, c.robot_length, c.robot_width, c.wheelbase, c.control_period,
+               c.candidate_substeps, c.candidate_margin)
+        cached = self.__dict__.get("_checker")
+        if cached is None or cached[0] != key:
+            cached = (key, FootprintChecker(*key))
+            self.__dict__["_checker"] = cached
+        return cached[1]
+
+    def choose_plan(self, plans: Tensor, costmap: Tensor) -> Tensor:
+        """(B, T, A) from (B, K, T, A) normalised candidate plans and the (B, C, H, W) latest costmap."""
+        c = self.config
+        start = c.n_obs_steps - 1
+        steps = plans[:, :, start : start + c.candidate_steps]
+        low = torch.as_tensor(c.action_low, dtype=plans.dtype, device=plans.device)
+        high = torch.as_tensor(c.action_high, dtype=plans.dtype, device=plans.device)
+        physical = low + (steps + 1) / 2 * (high - low)  # inverse of the min-max normalisation
+        checker = self.candidate_checker()
+        b, k = plans.shape[:2]
+        poses = checker.poses(physical.flatten(0, 1)).unflatten(0, (b, k))
+        chosen = choose_candidates(checker.hits(checker.obstacle_map(costmap), poses))
+        return plans[torch.arange(b, device=plans.device), chosen]
 
     # ----- training -----
     def compute_loss(self, batch: dict[str, Tensor], reduction: str = "mean") -> Tensor:

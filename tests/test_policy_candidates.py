@@ -1,0 +1,155 @@
+"""The candidate-plan option of LDP: kinematic roll-out, footprint test, choice, config checks."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from lerobot_policy_ldp.candidates import FootprintChecker, choose_candidates
+from test_policy_ldp import make_config, make_policy, obs_batch
+from policy_fixtures import COSTMAP_KEY
+
+RES = 12.0 / 84
+
+
+def checker(margin: float = 0.1) -> FootprintChecker:
+    return FootprintChecker(84, 12.0, 1.0, 0.7, 1.0, 0.4, 2, margin)
+
+
+def free_costmap(b: int = 1) -> torch.Tensor:
+    return torch.ones(b, 3, 84, 84)
+
+
+def wall_ahead(costmap: torch.Tensor, x: float) -> torch.Tensor:
+    """Obstacle pixels (level 0) across the window at robot-frame x metres ahead."""
+    row = math.floor(42 - x / RES)
+    costmap[:, :, row, 20:64] = 0.0
+    return costmap
+
+
+def constant(v: float, steer: float, steps: int = 7) -> torch.Tensor:
+    return torch.tensor([[v, steer]] * steps).unsqueeze(0)
+
+
+def test_rollout_follows_the_bicycle_model():
+    poses = checker().poses(torch.cat([constant(0.5, 0.0), constant(0.5, 0.5), constant(-0.5, 0.0)]))
+    assert poses.shape == (3, 7, 3)
+    torch.testing.assert_close(poses[0, :, 0], 0.2 * torch.arange(1, 8, dtype=torch.float32))
+    assert torch.all(poses[0, :, 1:] == 0)
+    assert poses[1, -1, 1] > 0 and poses[1, -1, 2] > 0  # positive steering turns left
+    torch.testing.assert_close(poses[1, -1, 2], torch.tensor(0.5 * 2.8 * math.tan(0.5)))  # yaw = v t tan(d) / L
+    assert poses[2, -1, 0] < 0
+
+
+def test_footprint_hits_a_wall_ahead_not_behind_and_matches_the_sensor_layout():
+    c = checker(margin=0.0)
+    costmap = wall_ahead(free_costmap(), 1.05)  # pixel row 34: x in (1.0, 1.143] m
+    occ = c.obstacle_map(costmap)
+    poses = c.poses(torch.cat([constant(0.6, 0.0), constant(-0.6, 0.0)])).unsqueeze(0)
+    hits = c.hits(occ, poses)[0]
+    # 0.24 m per step: the front edge (0.5 m ahead of the centre) is past x = 1.0 from step 3,
+    # and after step 7 the rear edge (1.68 - 0.5 m) is past the wall.
+    assert hits[0].tolist() == [False, False, True, True, True, True, False]
+    assert not hits[1].any()
+    # The robot's own pixels and unknown space are not obstacles.
+    robot = free_costmap()
+    robot[:, :, 38:46, 39:45] = 100 / 255
+    robot[:, :, :10] = 200 / 255
+    assert not c.obstacle_map(robot).any()
+
+
+def test_margin_dilates_the_obstacles():
+    costmap = wall_ahead(free_costmap(), 1.05)
+    assert checker(0.0).obstacle_map(costmap).sum() == 44
+    assert checker(0.1).obstacle_map(costmap).sum() == 3 * 46  # one pixel around
+    with pytest.raises(ValueError, match=r"expected \(\.\.\., 84, 84\)"):
+        checker().obstacle_map(torch.ones(1, 3, 64, 64))
+
+
+def test_a_wall_to_the_left_is_seen_on_the_left():
+    costmap = free_costmap()
+    col = math.floor(42 - 1.05 / RES)  # y = +1.05 m (left)
+    costmap[:, :, 20:64, col] = 0.0
+    c = checker(margin=0.0)
+    poses = c.poses(torch.cat([constant(0.6, 0.785), constant(0.6, -0.785)])).unsqueeze(0)
+    hits = c.hits(c.obstacle_map(costmap), poses)[0]
+    assert hits[0].any() and not hits[1].any()
+
+
+def test_choice_takes_the_first_clear_candidate_else_the_latest_first_hit():
+    t, f = True, False
+    hits = torch.tensor(
+        [
+            [[t, t, t], [f, f, f], [f, f, f]],  # first clear: 1
+            [[f, t, t], [f, f, t], [t, f, f]],  # none clear, latest first hit: 1 (step 2)
+            [[f, f, t], [f, f, t], [t, t, t]],  # tie on the latest hit: the lowest index
+        ]
+    )
+    assert choose_candidates(hits).tolist() == [1, 1, 0]
+
+
+def test_policy_executes_the_plan_that_avoids_the_wall():
+    policy = make_policy(num_candidates=2, n_action_steps=2)
+    model = policy.sampling_model
+    straight = torch.zeros(1, 8, 2)
+    straight[..., 0] = 1.0  # normalised speed 1 = 0.6 m/s, steering 0
+    backwards = torch.zeros(1, 8, 2)
+    backwards[..., 0] = -1.0
+    plans = torch.stack([straight, backwards], dim=1)  # (B=1, K=2, T, A)
+    blocked = wall_ahead(free_costmap(), 1.05)
+    torch.testing.assert_close(model.choose_plan(plans, blocked), backwards)
+    torch.testing.assert_close(model.choose_plan(plans, free_costmap()), straight)
+
+
+def test_policy_with_candidates_plans_finite_actions_from_one_batched_call():
+    policy = make_policy(num_candidates=4, sampler="DDIM", num_inference_steps=2, n_action_steps=2)
+    calls = []
+    unet = policy.sampling_model.unet
+    hook = unet.register_forward_hook(lambda m, i, o: calls.append(i[0].shape[0]))
+    try:
+        chunk = policy.predict_action_chunk(obs_batch(3), generator=torch.Generator().manual_seed(0))
+    finally:
+        hook.remove()
+    assert chunk.shape == (3, 2, 2) and torch.isfinite(chunk).all() and chunk.abs().max() <= 1.0
+    assert calls == [2 * 3 * 4] * 2  # both guidance branches, B * K plans, one call per step
+    # Each executed plan is one of the sampled candidates (not a blend).
+    noise = torch.randn(3 * 4, 8, 2, generator=torch.Generator().manual_seed(1))
+    cond_policy = make_policy(num_candidates=1, sampler="DDIM", num_inference_steps=2, n_action_steps=2)
+    cond_policy.load_state_dict(policy.state_dict())
+    batch = obs_batch(3)
+    chosen = policy.predict_action_chunk(batch, noise=noise)
+    repeated = {k: v.repeat_interleave(4, dim=0) for k, v in batch.items()}
+    every = cond_policy.predict_action_chunk(repeated, noise=noise).unflatten(0, (3, 4))
+    for b in range(3):
+        assert any(torch.allclose(chosen[b], every[b, k]) for k in range(4))
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        ({"num_candidates": 0}, "num_candidates=0 must be >= 1"),
+        ({"num_candidates": 4, "candidate_check_steps": 8}, "candidate_check_steps=8 must be in [1, "),
+        ({"num_candidates": 4, "wheelbase": 0.0}, "wheelbase=0.0 must be > 0"),
+        ({"num_candidates": 4, "action_low": (0.6, 0.785)}, "must be (speed, steering) pairs with low < high"),
+        ({"num_candidates": 4, "use_costmap": False}, "it needs use_costmap=true"),
+    ],
+)
+def test_candidate_config_refuses_bad_values(overrides, message):
+    with pytest.raises(ValueError) as err:
+        make_config(**overrides)
+    assert message in str(err.value)
+
+
+def test_default_is_the_papers_single_sample():
+    c = make_config()
+    assert c.num_candidates == 1
+    assert c.candidate_steps == 7
+    assert np.allclose(c.action_low, (-0.6, -0.785)) and np.allclose(c.action_high, (0.6, 0.785))
+    assert COSTMAP_KEY in c.required_inputs()
