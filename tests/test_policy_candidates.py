@@ -108,27 +108,29 @@ def test_policy_executes_the_plan_that_avoids_the_wall():
     torch.testing.assert_close(model.choose_plan(plans, free_costmap()), straight)
 
 
-def test_policy_with_candidates_plans_finite_actions_from_one_batched_call():
-    policy = make_policy(num_candidates=4, sampler="DDIM", num_inference_steps=2, n_action_steps=2)
+def test_candidates_are_sampled_only_where_the_first_plan_fails():
+    k, b = 4, 3
+    policy = make_policy(num_candidates=k, sampler="DDIM", num_inference_steps=2, n_action_steps=2)
+    model = policy.sampling_model
+    batch = obs_batch(b)  # random levels: a quarter of the pixels are obstacles, every plan fails
+    batch[COSTMAP_KEY][0] = 1.0  # env 0 sees free space: its first plan passes
+    noise = torch.randn(b * k, 8, 2, generator=torch.Generator().manual_seed(1))
     calls = []
-    unet = policy.sampling_model.unet
-    hook = unet.register_forward_hook(lambda m, i, o: calls.append(i[0].shape[0]))
+    hook = model.unet.register_forward_hook(lambda m, i, o: calls.append(i[0].shape[0]))
     try:
-        chunk = policy.predict_action_chunk(obs_batch(3), generator=torch.Generator().manual_seed(0))
+        chosen = policy.predict_action_chunk(batch, noise=noise)
     finally:
         hook.remove()
-    assert chunk.shape == (3, 2, 2) and torch.isfinite(chunk).all() and chunk.abs().max() <= 1.0
-    assert calls == [2 * 3 * 4] * 2  # both guidance branches, B * K plans, one call per step
-    # Each executed plan is one of the sampled candidates (not a blend).
-    noise = torch.randn(3 * 4, 8, 2, generator=torch.Generator().manual_seed(1))
-    cond_policy = make_policy(num_candidates=1, sampler="DDIM", num_inference_steps=2, n_action_steps=2)
-    cond_policy.load_state_dict(policy.state_dict())
-    batch = obs_batch(3)
-    chosen = policy.predict_action_chunk(batch, noise=noise)
-    repeated = {k: v.repeat_interleave(4, dim=0) for k, v in batch.items()}
-    every = cond_policy.predict_action_chunk(repeated, noise=noise).unflatten(0, (3, 4))
-    for b in range(3):
-        assert any(torch.allclose(chosen[b], every[b, k]) for k in range(4))
+    assert chosen.shape == (b, 2, 2) and torch.isfinite(chosen).all() and chosen.abs().max() <= 1.0
+    # Both guidance branches per step: first B plans, then K - 1 more for envs 1 and 2 only.
+    assert calls == [2 * b] * 2 + [2 * 2 * (k - 1)] * 2
+    # The same choice as sampling all K candidates at once and taking the first that passes.
+    cond = model.global_conditioning(batch).repeat_interleave(k, dim=0)
+    every = model.conditional_sample(cond, noise=noise).unflatten(0, (b, k))
+    hits = model.plan_hits(every, model.candidate_checker().obstacle_map(batch[COSTMAP_KEY][:, -1]))
+    expected = every[torch.arange(b), choose_candidates(hits)][:, 1:3]
+    torch.testing.assert_close(chosen, expected)
+    assert not hits[0, 0].any()
 
 
 @pytest.mark.parametrize(

@@ -356,20 +356,45 @@ class LdpModel(nn.Module):
     def generate_actions(self, batch: dict[str, Tensor], noise=None, generator=None, **kw) -> Tensor:
         """(B, n_action_steps, A): the executed part of the plan, starting at the current step.
 
-        With num_candidates = K > 1, K plans per env are sampled in one call (`noise`, if
-        given, is (B * K, T, A), the K candidates of an env adjacent) and one is chosen by the
-        footprint check (candidates.py).
+        With num_candidates = K > 1 the plan is chosen among K samples by the footprint check
+        (candidates.py); `noise`, if given, is then (B * K, T, A), an env's K candidates adjacent.
         """
         c = self.config
         cond = self.global_conditioning(batch)
-        k = c.num_candidates
-        if k > 1:
-            cond = cond.repeat_interleave(k, dim=0)
-        plan = self.conditional_sample(cond, noise=noise, generator=generator, **kw)
+        if c.num_candidates > 1:
+            plan = self.sample_candidates(cond, batch[c.costmap_key][:, -1], noise, generator, **kw)
+        else:
+            plan = self.conditional_sample(cond, noise=noise, generator=generator, **kw)
         start = c.n_obs_steps - 1
-        if k > 1:
-            plan = self.choose_plan(plan.unflatten(0, (-1, k)), batch[c.costmap_key][:, -1])
         return plan[:, start : start + c.n_action_steps]
+
+    # ----- candidate plans (num_candidates > 1) -----
+    def sample_candidates(self, cond: Tensor, costmap: Tensor, noise=None, generator=None, **kw) -> Tensor:
+        """(B, T, A): the first of K candidate plans per env that passes the footprint check.
+
+        One plan per env is sampled first; the other K - 1 only for the envs whose first plan
+        fails. As the first passing candidate is taken, this is the choice among K plans sampled
+        at once, at a fraction of the cost where most first plans pass (open space).
+        """
+        k, b = self.config.num_candidates, cond.shape[0]
+        noise = None if noise is None else noise.unflatten(0, (b, k))
+        obstacles = self.candidate_checker().obstacle_map(costmap)
+        first = self.conditional_sample(cond, noise=None if noise is None else noise[:, 0], generator=generator, **kw)
+        first_hits = self.plan_hits(first[:, None], obstacles)  # (B, 1, S)
+        redo = first_hits.any(dim=-1)[:, 0].nonzero().flatten()
+        if redo.numel() == 0:
+            return first
+        rest = self.conditional_sample(
+            cond[redo].repeat_interleave(k - 1, dim=0),
+            noise=None if noise is None else noise[redo, 1:].flatten(0, 1),
+            generator=generator,
+            **kw,
+        ).unflatten(0, (-1, k - 1))
+        plans = torch.cat([first[redo, None], rest], dim=1)
+        hits = torch.cat([first_hits[redo], self.plan_hits(rest, obstacles[redo])], dim=1)
+        out = first.clone()
+        out[redo] = plans[torch.arange(len(redo), device=plans.device), choose_candidates(hits)]
+        return out
 
     def candidate_checker(self) -> FootprintChecker:
         c = self.config
@@ -382,8 +407,9 @@ class LdpModel(nn.Module):
             self.__dict__["_checker"] = cached
         return cached[1]
 
-    def choose_plan(self, plans: Tensor, costmap: Tensor) -> Tensor:
-        """(B, T, A) from (B, K, T, A) normalised candidate plans and the (B, C, H, W) latest costmap."""
+    def plan_hits(self, plans: Tensor, obstacles: Tensor) -> Tensor:
+        """(B, K, S) footprint hits of (B, K, T, A) normalised plans over the checked steps, on
+        (B, H, W) obstacle maps."""
         c = self.config
         start = c.n_obs_steps - 1
         steps = plans[:, :, start : start + c.candidate_steps]
@@ -393,8 +419,12 @@ class LdpModel(nn.Module):
         checker = self.candidate_checker()
         b, k = plans.shape[:2]
         poses = checker.poses(physical.flatten(0, 1)).unflatten(0, (b, k))
-        chosen = choose_candidates(checker.hits(checker.obstacle_map(costmap), poses))
-        return plans[torch.arange(b, device=plans.device), chosen]
+        return checker.hits(obstacles, poses)
+
+    def choose_plan(self, plans: Tensor, costmap: Tensor) -> Tensor:
+        """(B, T, A) from (B, K, T, A) normalised candidate plans and the (B, C, H, W) latest costmap."""
+        hits = self.plan_hits(plans, self.candidate_checker().obstacle_map(costmap))
+        return plans[torch.arange(plans.shape[0], device=plans.device), choose_candidates(hits)]
 
     # ----- training -----
     def compute_loss(self, batch: dict[str, Tensor], reduction: str = "mean") -> Tensor:
