@@ -144,7 +144,7 @@ class LeRobotController(BatchController):
         self.label = spec
         keys = ("type", "sampler", "noise_scheduler_type", "num_inference_steps", "num_train_timesteps",
                 "guidance_scale", "sample_scale", "n_obs_steps", "horizon", "n_action_steps", "unet_size",
-                "num_candidates", "candidate_sample_scale", "candidate_check_steps", "candidate_margin")
+                "num_candidates", "candidate_check_steps", "candidate_margin")
         self.settings = {k: getattr(cfg, k) for k in keys if hasattr(cfg, k)}
         self.settings["path"] = path
         # LDP plans from an observation history given with its To axis (no internal queues

@@ -110,8 +110,7 @@ def test_policy_executes_the_plan_that_avoids_the_wall():
 
 def test_candidates_are_sampled_only_where_the_first_plan_fails():
     k, b = 4, 3
-    policy = make_policy(num_candidates=k, candidate_sample_scale=2.0, sampler="DDIM", num_inference_steps=2,
-                         n_action_steps=2)
+    policy = make_policy(num_candidates=k, sampler="DDIM", num_inference_steps=2, n_action_steps=2)
     model = policy.sampling_model
     batch = obs_batch(b)  # random levels: a quarter of the pixels are obstacles, every plan fails
     batch[COSTMAP_KEY][0] = 1.0  # env 0 sees free space: its first plan passes
@@ -125,14 +124,9 @@ def test_candidates_are_sampled_only_where_the_first_plan_fails():
     assert chosen.shape == (b, 2, 2) and torch.isfinite(chosen).all() and chosen.abs().max() <= 1.0
     # Both guidance branches per step: first B plans, then K - 1 more for envs 1 and 2 only.
     assert calls == [2 * b] * 2 + [2 * 2 * (k - 1)] * 2
-    # The same choice as sampling all K candidates at once (the first with beta 1, the others
-    # with candidate_sample_scale) and taking the first that passes.
-    cond = model.global_conditioning(batch)
-    noise = noise.unflatten(0, (b, k))
-    first = model.conditional_sample(cond, noise=noise[:, 0])
-    others = model.conditional_sample(cond.repeat_interleave(k - 1, dim=0), noise=noise[:, 1:].flatten(0, 1),
-                                      sample_scale=2.0).unflatten(0, (b, k - 1))
-    every = torch.cat([first[:, None], others], dim=1)
+    # The same choice as sampling all K candidates at once and taking the first that passes.
+    cond = model.global_conditioning(batch).repeat_interleave(k, dim=0)
+    every = model.conditional_sample(cond, noise=noise).unflatten(0, (b, k))
     hits = model.plan_hits(every, model.candidate_checker().obstacle_map(batch[COSTMAP_KEY][:, -1]))
     expected = every[torch.arange(b), choose_candidates(hits)][:, 1:3]
     torch.testing.assert_close(chosen, expected)
@@ -145,7 +139,6 @@ def test_candidates_are_sampled_only_where_the_first_plan_fails():
         ({"num_candidates": 0}, "num_candidates=0 must be >= 1"),
         ({"num_candidates": 4, "candidate_check_steps": 8}, "candidate_check_steps=8 must be in [1, "),
         ({"num_candidates": 4, "wheelbase": 0.0}, "wheelbase=0.0 must be > 0"),
-        ({"num_candidates": 4, "candidate_sample_scale": 0.0}, "candidate_sample_scale=0.0 must be > 0"),
         ({"num_candidates": 4, "action_low": (0.6, 0.785)}, "must be (speed, steering) pairs with low < high"),
         ({"num_candidates": 4, "use_costmap": False}, "it needs use_costmap=true"),
     ],

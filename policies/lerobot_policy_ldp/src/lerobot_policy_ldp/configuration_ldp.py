@@ -137,9 +137,6 @@ class LdpConfig(PreTrainedConfig):
     # below must describe the env and dataset (defaults: lerobot_env_ldp's); action_low/high are
     # the physical action bounds that the action's min-max normalisation maps to [-1, 1].
     num_candidates: int = 1
-    # beta of the candidates after the first (None: sample_scale). The first candidate is the
-    # plain sample; a larger beta spreads the others, so that some avoid what the first hit.
-    candidate_sample_scale: float | None = None
     candidate_check_steps: int | None = None  # plan steps checked from the current one; None: to the horizon's end
     candidate_margin: float = 0.1  # metres added around the footprint (obstacle pixels dilated by it)
     candidate_substeps: int = 2  # Euler sub-steps per control period in the roll-out
@@ -285,8 +282,6 @@ class LdpConfig(PreTrainedConfig):
         for name in ("control_period", "robot_length", "robot_width", "wheelbase", "costmap_extent"):
             if not getattr(self, name) > 0:
                 e.append(f"{name}={getattr(self, name)} must be > 0.")
-        if self.candidate_sample_scale is not None and not self.candidate_sample_scale > 0:
-            e.append(f"candidate_sample_scale={self.candidate_sample_scale} must be > 0 (or null for sample_scale).")
         if self.candidate_margin < 0 or self.candidate_substeps < 1:
             e.append(
                 f"candidate_margin={self.candidate_margin} must be >= 0 and candidate_substeps="

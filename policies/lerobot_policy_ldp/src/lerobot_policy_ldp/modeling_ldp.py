@@ -322,7 +322,6 @@ class LdpModel(nn.Module):
         generator: torch.Generator | None = None,
         omega: float | None = None,
         num_inference_steps: int | None = None,
-        sample_scale: float | None = None,
     ) -> Tensor:
         """Algorithm 1: A^K ~ N(0, beta I); A^{k-1} ~ N(mu(A^k, eps_bar), beta Sigma_k).
 
@@ -330,7 +329,7 @@ class LdpModel(nn.Module):
         """
         c = self.config
         bsz = global_cond.shape[0]
-        scale = math.sqrt(c.sample_scale if sample_scale is None else sample_scale)
+        scale = math.sqrt(c.sample_scale)
         shape = (bsz, c.horizon, c.action_feature.shape[0])
         if noise is None:
             noise = torch.randn(shape, generator=generator, device=global_cond.device, dtype=global_cond.dtype)
@@ -375,11 +374,9 @@ class LdpModel(nn.Module):
 
         One plan per env is sampled first; the other K - 1 only for the envs whose first plan
         fails. As the first passing candidate is taken, this is the choice among K plans sampled
-        at once, at a fraction of the cost where most first plans pass (open space). The other
-        candidates use candidate_sample_scale (beta) when it is set.
+        at once, at a fraction of the cost where most first plans pass (open space).
         """
-        c = self.config
-        k, b = c.num_candidates, cond.shape[0]
+        k, b = self.config.num_candidates, cond.shape[0]
         noise = None if noise is None else noise.unflatten(0, (b, k))
         obstacles = self.candidate_checker().obstacle_map(costmap)
         first = self.conditional_sample(cond, noise=None if noise is None else noise[:, 0], generator=generator, **kw)
@@ -391,7 +388,7 @@ class LdpModel(nn.Module):
             cond[redo].repeat_interleave(k - 1, dim=0),
             noise=None if noise is None else noise[redo, 1:].flatten(0, 1),
             generator=generator,
-            **{"sample_scale": c.candidate_sample_scale, **kw},
+            **kw,
         ).unflatten(0, (-1, k - 1))
         plans = torch.cat([first[redo, None], rest], dim=1)
         hits = torch.cat([first_hits[redo], self.plan_hits(rest, obstacles[redo])], dim=1)
