@@ -138,7 +138,9 @@ class LdpConfig(PreTrainedConfig):
     # the physical action bounds that the action's min-max normalisation maps to [-1, 1].
     num_candidates: int = 1
     candidate_check_steps: int | None = None  # plan steps checked from the current one; None: to the horizon's end
-    candidate_margin: float = 0.1  # metres added around the footprint (obstacle pixels dilated by it)
+    # Metres added around the footprint (obstacle pixels dilated by it, in whole pixels). 0.1 (one
+    # pixel) rejected so many plans in clutter that success fell: 57% against 78% at 0.0 (static, seeds 0-99).
+    candidate_margin: float = 0.0
     candidate_substeps: int = 2  # Euler sub-steps per control period in the roll-out
     control_period: float = 0.4
     robot_length: float = 1.0
