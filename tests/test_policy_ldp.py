@@ -399,6 +399,7 @@ def test_push_to_hub_writes_config_weights_processors_and_card(tmp_path, monkeyp
     assert "someone/ldp_nav" in card and "123 / 16" in card and "(w/o GP ablation)" in card
     assert "cosine with 500 warm-up steps" in card and "lerobot-eval --policy.path=someone/ldp_test" in card
     assert "library_name: lerobot" in card and "- ldp" in card
+    assert "| candidate plans | off: the one sample is executed, as in the paper" in card
     assert json.loads(uploads[0]["files"]["config.json"])["type"] == "ldp"
     # the plain HubMixin route (policy.push_to_hub) carries a card too
     uploads.clear()

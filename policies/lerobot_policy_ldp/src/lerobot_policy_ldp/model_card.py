@@ -44,6 +44,7 @@ and the `lerobot_policy_ldp` plugin (policy type `ldp`).
 | sampler (default) | {{ c.sampler }} with {{ c.inference_steps }} steps |
 | guidance omega / sample scale beta | {{ c.guidance_scale }} / {{ c.sample_scale }} (condition dropout {{ c.cond_dropout_prob }} in training) |
 | horizons | To = {{ c.n_obs_steps }}, T = {{ c.horizon }}, Ta = {{ c.n_action_steps }} |
+| candidate plans | {{ candidates }} |
 | normalisation | costmap identity (4-level image in [0, 1]); goal, path and action min-max to [-1, 1] |
 | EMA | {{ ema }} |
 
@@ -79,6 +80,7 @@ lerobot-eval --policy.path={{ repo_id or "<this repo>" }} --env.type=ldp --env.t
 # a faster sampler at evaluation, independent of training:
 #   --policy.sampler=DDIM --policy.num_inference_steps=5 --policy.guidance_scale=1.5
 # replanning every Ta steps: --policy.n_action_steps=4 is the paper's setting
+# candidate plans checked against the costmap (a departure): --policy.num_candidates=8 --policy.sample_scale=2
 ```
 
 ```python
@@ -145,6 +147,12 @@ def make_model_card(
             f"power {c.ema_power}, max decay {c.ema_max_decay}; the EMA weights sample the actions"
             if c.use_ema
             else "off"
+        ),
+        candidates=(
+            f"{c.num_candidates} sampled per plan; the first whose footprint roll-out stays off the costmap's "
+            f"obstacles for {c.candidate_steps} steps is executed"
+            if c.num_candidates > 1
+            else "off: the one sample is executed, as in the paper (`num_candidates` > 1 checks several)"
         ),
         lerobot_version=LEROBOT_VERSION,
         **context,
