@@ -1,13 +1,14 @@
 """Choosing among several sampled plans by a footprint check on the current costmap.
 
 A departure from the paper (which executes its one sample), off by default
-(`num_candidates=1`). With `num_candidates = K > 1` the planner draws K action sequences per
-observation (one batched sampling call), rolls each out with the bicycle model from the
+(`num_candidates=1`). With `num_candidates = K > 1` the planner draws up to K action sequences
+per observation (LdpModel.sample_candidates), rolls each out with the bicycle model from the
 robot's current pose, and tests the robot's footprint at every predicted pose against the
 obstacle pixels of the latest costmap. It executes the first candidate that stays clear over
 the checked steps: a rejection sample from the model's own distribution, restricted to plans
 that do not drive into what the laser sees. When none stays clear, the one whose first
-contact comes latest is taken.
+contact comes latest is taken. A larger sample scale beta (`sample_scale=2`) spreads the
+candidates, so that more of them differ from a first plan that fails.
 
 Only the robot's observation is used (its costmap, its own kinematic model): no simulator
 state. Pedestrians are checked where the scan saw them, not where they will be.
