@@ -58,8 +58,13 @@ def combine(cfg: CombineConfig) -> dict:
                 if overlap:
                     raise ValueError(f"policy {key[0]!r} on {key[1]} played seeds {sorted(overlap)[:5]} in two runs "
                                      f"(second: {run})")
-                episodes[key] = sorted(episodes[key] + results, key=lambda r: r.seed)
                 prev = recorded[key]
+                if prev.get("settings") != m.get("settings"):
+                    differ = sorted(k for k in {**(prev.get("settings") or {}), **(m.get("settings") or {})}
+                                    if (prev.get("settings") or {}).get(k) != (m.get("settings") or {}).get(k))
+                    raise ValueError(f"policy {key[0]!r} on {key[1]} ran with different settings {differ} in "
+                                     f"{prev['run']} and {run}: a label may only merge runs of one setting")
+                episodes[key] = sorted(episodes[key] + results, key=lambda r: r.seed)
                 m = {**m, "run": f"{prev['run']} + {run}", "wall_s": prev["wall_s"] + m["wall_s"],
                      "plans": prev["plans"] + m["plans"]}
             else:

@@ -103,6 +103,11 @@ def test_combine_recomputes_the_tables_of_separate_runs(tmp_path):
     benchmark.run(config(tmp_path / "g", policies=["expert:global"], episodes=2, first_seed=2))
     more = combine.combine(combine.CombineConfig(runs=[str(tmp_path / "b"), str(tmp_path / "g")], output_dir=tmp_path / "h"))
     assert more["expert:global"]["dynamic"]["episodes"] == 4 and more["expert:global"]["dynamic"]["seeds"] == [0, 3]
+    meta = json.loads((tmp_path / "g" / "results.json").read_text())
+    meta["results"]["expert:global"]["dynamic"]["settings"] = {"horizon": 99}
+    (tmp_path / "g" / "results.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match=r"ran with different settings \['horizon'"):
+        combine.combine(combine.CombineConfig(runs=[str(tmp_path / "b"), str(tmp_path / "g")], output_dir=tmp_path / "i"))
     with pytest.raises(ValueError, match="in two runs"):
         combine.combine(combine.CombineConfig(runs=[str(tmp_path / "a"), str(tmp_path / "a")], output_dir=tmp_path / "e"))
     assert combine.main([f"--runs=[{tmp_path / 'nothing'}]", f"--output_dir={tmp_path / 'f'}"]) == 2
