@@ -59,9 +59,9 @@ def combine(cfg: CombineConfig) -> dict:
                     raise ValueError(f"policy {key[0]!r} on {key[1]} played seeds {sorted(overlap)[:5]} in two runs "
                                      f"(second: {run})")
                 prev = recorded[key]
-                if prev.get("settings") != m.get("settings"):
-                    differ = sorted(k for k in {**(prev.get("settings") or {}), **(m.get("settings") or {})}
-                                    if (prev.get("settings") or {}).get(k) != (m.get("settings") or {}).get(k))
+                before, now = prev.get("settings") or {}, m.get("settings") or {}
+                if before != now:
+                    differ = sorted(k for k in before.keys() | now.keys() if before.get(k) != now.get(k))
                     raise ValueError(f"policy {key[0]!r} on {key[1]} ran with different settings {differ} in "
                                      f"{prev['run']} and {run}: a label may only merge runs of one setting")
                 episodes[key] = sorted(episodes[key] + results, key=lambda r: r.seed)

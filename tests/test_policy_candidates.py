@@ -103,9 +103,32 @@ def test_policy_executes_the_plan_that_avoids_the_wall():
     backwards = torch.zeros(1, 8, 2)
     backwards[..., 0] = -1.0
     plans = torch.stack([straight, backwards], dim=1)  # (B=1, K=2, T, A)
-    blocked = wall_ahead(free_costmap(), 1.05)
-    torch.testing.assert_close(model.choose_plan(plans, blocked), backwards)
-    torch.testing.assert_close(model.choose_plan(plans, free_costmap()), straight)
+    checker = model.candidate_checker()
+
+    def chosen(costmap):
+        return choose_candidates(model.plan_hits(plans, checker.obstacle_map(costmap), checker)).item()
+
+    assert chosen(wall_ahead(free_costmap(), 1.05)) == 1  # the wall ahead: backwards
+    assert chosen(free_costmap()) == 0
+
+
+def test_check_reads_the_env_sensors_costmap_layout():
+    """A wall 1.05 m ahead, drawn by lerobot_env_ldp's own sensor from a scan, is where the check
+    looks for it (the two packages share no code, so this ties their conventions together)."""
+    from lerobot_env_ldp.sim.params import SimParams
+    from lerobot_env_ldp.sim.sensors import CostmapSensor
+
+    p = SimParams()
+    sensor = CostmapSensor(p.n_beams, p.laser_range, p.costmap_size, p.costmap_extent, p.robot_length, p.robot_width)
+    cos = np.cos(sensor.beam_angles)
+    ranges = np.where(cos > 0.2, 1.05 / np.maximum(cos, 1e-6), p.laser_range)  # a wall across x = 1.05 m
+    costmap = torch.from_numpy(sensor.costmap(ranges)).permute(2, 0, 1)[None].float() / 255
+    c = checker(margin=0.0)
+    poses = c.poses(torch.cat([constant(0.6, 0.0), constant(-0.6, 0.0), constant(0.6, 0.785)])).unsqueeze(0)
+    hits = c.hits(c.obstacle_map(costmap), poses)[0]
+    assert hits[0, 2] and not hits[0, :2].any()  # straight on: the front edge passes x = 1.0 at step 3
+    assert not hits[1].any()  # backwards: clear
+    assert hits[2].any()  # a full left turn (1 m radius) sweeps its front corner past x = 1.05
 
 
 def test_candidates_are_sampled_only_where_the_first_plan_fails():
@@ -127,7 +150,8 @@ def test_candidates_are_sampled_only_where_the_first_plan_fails():
     # The same choice as sampling all K candidates at once and taking the first that passes.
     cond = model.global_conditioning(batch).repeat_interleave(k, dim=0)
     every = model.conditional_sample(cond, noise=noise).unflatten(0, (b, k))
-    hits = model.plan_hits(every, model.candidate_checker().obstacle_map(batch[COSTMAP_KEY][:, -1]))
+    checker = model.candidate_checker()
+    hits = model.plan_hits(every, checker.obstacle_map(batch[COSTMAP_KEY][:, -1]), checker)
     expected = every[torch.arange(b), choose_candidates(hits)][:, 1:3]
     torch.testing.assert_close(chosen, expected)
     assert not hits[0, 0].any()

@@ -378,9 +378,10 @@ class LdpModel(nn.Module):
         """
         k, b = self.config.num_candidates, cond.shape[0]
         noise = None if noise is None else noise.unflatten(0, (b, k))
-        obstacles = self.candidate_checker().obstacle_map(costmap)
+        checker = self.candidate_checker()
+        obstacles = checker.obstacle_map(costmap)
         first = self.conditional_sample(cond, noise=None if noise is None else noise[:, 0], generator=generator, **kw)
-        first_hits = self.plan_hits(first[:, None], obstacles)  # (B, 1, S)
+        first_hits = self.plan_hits(first[:, None], obstacles, checker)  # (B, 1, S)
         redo = first_hits.any(dim=-1)[:, 0].nonzero().flatten()
         if redo.numel() == 0:
             return first
@@ -391,23 +392,20 @@ class LdpModel(nn.Module):
             **kw,
         ).unflatten(0, (-1, k - 1))
         plans = torch.cat([first[redo, None], rest], dim=1)
-        hits = torch.cat([first_hits[redo], self.plan_hits(rest, obstacles[redo])], dim=1)
+        hits = torch.cat([first_hits[redo], self.plan_hits(rest, obstacles[redo], checker)], dim=1)
         out = first.clone()
         out[redo] = plans[torch.arange(len(redo), device=plans.device), choose_candidates(hits)]
         return out
 
     def candidate_checker(self) -> FootprintChecker:
+        """The footprint check the config describes (built per plan: it is a few small tensors, and
+        the config's fields may change after loading)."""
         c = self.config
         size = int((c.input_features or {})[c.costmap_key].shape[-1])
-        key = (size, c.costmap_extent, c.robot_length, c.robot_width, c.wheelbase, c.control_period,
-               c.candidate_substeps, c.candidate_margin)
-        cached = self.__dict__.get("_checker")
-        if cached is None or cached[0] != key:
-            cached = (key, FootprintChecker(*key))
-            self.__dict__["_checker"] = cached
-        return cached[1]
+        return FootprintChecker(size, c.costmap_extent, c.robot_length, c.robot_width, c.wheelbase,
+                                c.control_period, c.candidate_substeps, c.candidate_margin)
 
-    def plan_hits(self, plans: Tensor, obstacles: Tensor) -> Tensor:
+    def plan_hits(self, plans: Tensor, obstacles: Tensor, checker: FootprintChecker) -> Tensor:
         """(B, K, S) footprint hits of (B, K, T, A) normalised plans over the checked steps, on
         (B, H, W) obstacle maps."""
         c = self.config
@@ -416,15 +414,9 @@ class LdpModel(nn.Module):
         low = torch.as_tensor(c.action_low, dtype=plans.dtype, device=plans.device)
         high = torch.as_tensor(c.action_high, dtype=plans.dtype, device=plans.device)
         physical = low + (steps + 1) / 2 * (high - low)  # inverse of the min-max normalisation
-        checker = self.candidate_checker()
         b, k = plans.shape[:2]
         poses = checker.poses(physical.flatten(0, 1)).unflatten(0, (b, k))
         return checker.hits(obstacles, poses)
-
-    def choose_plan(self, plans: Tensor, costmap: Tensor) -> Tensor:
-        """(B, T, A) from (B, K, T, A) normalised candidate plans and the (B, C, H, W) latest costmap."""
-        hits = self.plan_hits(plans, self.candidate_checker().obstacle_map(costmap))
-        return plans[torch.arange(plans.shape[0], device=plans.device), choose_candidates(hits)]
 
     # ----- training -----
     def compute_loss(self, batch: dict[str, Tensor], reduction: str = "mean") -> Tensor:
