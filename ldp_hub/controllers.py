@@ -106,6 +106,20 @@ def _parse_overrides(text: str) -> dict:
     return out
 
 
+def weights_fingerprint(policy) -> str:
+    """sha256 (first 16 hex digits) of a policy's weights: tells runs of one label apart when
+    the checkpoint behind a path was replaced between them."""
+    import hashlib
+
+    import torch
+
+    digest = hashlib.sha256()
+    for name, tensor in sorted(policy.state_dict().items()):
+        digest.update(name.encode())
+        digest.update(tensor.detach().cpu().contiguous().flatten().view(torch.uint8).numpy().tobytes())
+    return digest.hexdigest()[:16]
+
+
 class LeRobotController(BatchController):
     """A LeRobot checkpoint, run exactly as lerobot-eval runs it."""
 
@@ -147,6 +161,7 @@ class LeRobotController(BatchController):
                 "num_candidates", "candidate_check_steps", "candidate_margin")
         self.settings = {k: getattr(cfg, k) for k in keys if hasattr(cfg, k)}
         self.settings["path"] = path
+        self.settings["weights_sha256"] = weights_fingerprint(self.policy)
         # LDP plans from an observation history given with its To axis (no internal queues
         # needed), so the benchmark can keep every env busy: a finished env starts the next
         # seed at once instead of idling until the slowest env of its wave ends.

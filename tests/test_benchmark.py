@@ -83,6 +83,9 @@ def test_ldp_streams_every_seed_once_and_reproducibly(tmp_path):
         assert ldp[seed][6] == wave[seed][6]
     m = runs["a"][spec]["dynamic"]
     assert m["plans"] > 0 and m["settings"]["num_inference_steps"] == 2
+    # the weights behind the path are recorded, so runs of replaced weights cannot merge
+    assert m["settings"]["weights_sha256"] == runs["b"][spec]["dynamic"]["settings"]["weights_sha256"]
+    assert len(m["settings"]["weights_sha256"]) == 16
     assert (tmp_path / "a" / f"gif_{benchmark._slug(spec)}_dynamic_1.gif").exists()
     assert m["success"] + m["collision"] + m["stuck"] == pytest.approx(1.0)
 
@@ -126,3 +129,18 @@ def test_progress_bar_shows_the_running_rates(tmp_path):
         benchmark._record("static", 10 + len(results), info, None, cfg, results, {}, bar)  # not the overlay seed
     assert bar.n == 3 and bar.postfix == "succ 67% coll 33% stuck 0%"
     assert [r.outcome for r in results] == ["success", "collision", "success"]
+
+
+def test_weights_fingerprint_tells_replaced_weights_apart():
+    import torch
+    from lerobot_policy_ldp import LdpPolicy
+
+    from ldp_hub.controllers import weights_fingerprint
+    from ldp_hub.pretrained import PRETRAINED_LDP
+
+    policy = LdpPolicy.from_pretrained(PRETRAINED_LDP)
+    before = weights_fingerprint(policy)
+    assert weights_fingerprint(policy) == before
+    with torch.no_grad():
+        next(policy.parameters()).view(-1)[0] += 1e-3
+    assert weights_fingerprint(policy) != before

@@ -546,6 +546,7 @@ def test_package_ships_ema_weights_and_inference_overrides(tmp_path):
     for name, p in shipped.model.named_parameters():
         assert torch.equal(p, dict(trained.ema_model.named_parameters())[name])
     assert "How this checkpoint was trained" in (out / "README.md").read_text()
+    assert json.loads((out / "config.json").read_text())["pretrained_path"] is None
     with pytest.raises(ValueError, match="would change the trained network"):
         package(PackageConfig(checkpoint=tmp_path / "ckpt", output=tmp_path / "x", overrides={"horizon": 16}))
     with pytest.raises(ValueError, match="n_action_steps=8"):

@@ -49,6 +49,7 @@ def package(cfg: PackageConfig) -> Path:
     trained = LdpPolicy.from_pretrained(cfg.checkpoint)
     config = trained.config
     config.use_ema = False
+    config.pretrained_path = None  # the training run's local folder means nothing to a user
     for key, value in cfg.overrides.items():
         setattr(config, key, value)
     config.__post_init__()  # validates the new values (e.g. n_action_steps <= horizon - To + 1)
