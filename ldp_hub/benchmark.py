@@ -89,8 +89,9 @@ def run_job(spec: str, scenario: str, cfg: BenchmarkConfig, position: int = 0) -
     from .controllers import make_controller
 
     torch.set_num_threads(cfg.torch_threads)
-    # Stochastic samplers (DDPM, guided noise) draw from torch's generator: seed it per job
-    # so that the same command gives the same table.
+    # Policies run in waves (lerobot-eval's semantics) draw their noise from torch's global
+    # generator: seed it per job, so that the same command gives the same table. Streamed LDP
+    # episodes draw from a generator of their own, seeded with the episode's seed.
     torch.manual_seed(cfg.first_seed + SCENARIOS.index(scenario))
     start = time.perf_counter()
     controller = make_controller(spec, device=cfg.device)
@@ -176,8 +177,8 @@ def _stream_episodes(controller, spec, scenario, cfg, seeds, results, trajectori
     so batched planning never waits on the slowest episode of a wave. New episodes start only
     on every `plan_every`-th loop step, so all busy slots plan in the same batched call (a
     plan's cost hardly grows with its batch: 0.2 s at 2 envs, 0.77 s at 25 for DDIM-10).
-    Each episode is the same env episode as in a wave (reset(seed) fixes it); only the batch
-    it plans in differs."""
+    Each episode is the same env episode as in a wave (reset(seed) fixes it), and its sampling
+    noise is its own (seeded with its seed): only the batch it plans in differs."""
     import gymnasium as gym
 
     envs = [gym.make(GYM_IDS[scenario], split=cfg.split, render_mode="rgb_array")
@@ -192,7 +193,7 @@ def _stream_episodes(controller, spec, scenario, cfg, seeds, results, trajectori
         if seed_of[slot] is None:
             return
         obs[slot], _ = envs[slot].reset(seed=seed_of[slot], options={"lerobot_new_rollout": True})
-        controller.start_episode(slot)
+        controller.start_episode(slot, seed_of[slot])
         if seed_of[slot] in cfg.gif_seeds:
             frames[slot] = [envs[slot].render()]
 

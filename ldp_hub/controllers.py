@@ -173,15 +173,19 @@ class LeRobotController(BatchController):
             self.plan_every = cfg.n_action_steps
             self._history: dict[int, deque] = {}
             self._pending: dict[int, deque] = {}
+            self._noise: dict[int, torch.Generator] = {}
             self._deque = deque
 
     def reset(self, vec, seeds):
         self.policy.reset()
 
     # ----- streaming (one slot per env, episodes start and end independently) -----
-    def start_episode(self, slot: int) -> None:
+    def start_episode(self, slot: int, seed: int) -> None:
+        """A new episode in `slot`. Its sampling noise comes from a generator seeded with the
+        episode's seed, so the episode's plans do not depend on the batch it plans in."""
         self._history[slot] = self._deque(maxlen=self.policy.config.n_obs_steps)
         self._pending[slot] = self._deque()
+        self._noise[slot] = self.torch.Generator().manual_seed(int(seed))
 
     def act_slots(self, slots: list[int], obs: dict, tasks: list[str]) -> np.ndarray:
         """Actions for the envs in `slots` (obs stacked in that order). Envs whose chunk is used
@@ -203,7 +207,8 @@ class LeRobotController(BatchController):
                        for k in self._obs_keys}
             t0 = time.perf_counter()
             with self.torch.inference_mode():
-                chunk = self.policy.predict_action_chunk(stacked)  # (b, n_action_steps, A), normalised
+                chunk = self.policy.predict_action_chunk(stacked, generator=[self._noise[s] for s in planning])
+            # chunk: (b, n_action_steps, A), normalised
             self.plan_times.append(time.perf_counter() - t0)
             self.plan_batch.append(len(planning))
             b, n, a = chunk.shape

@@ -87,6 +87,12 @@ def test_ldp_streams_every_seed_once_and_reproducibly(tmp_path):
     assert m["settings"]["weights_sha256"] == runs["b"][spec]["dynamic"]["settings"]["weights_sha256"]
     assert len(m["settings"]["weights_sha256"]) == 16
     assert (tmp_path / "a" / f"gif_{benchmark._slug(spec)}_dynamic_1.gif").exists()
+    # Each episode draws its own noise: seed 2 alone plays as it did beside seeds 0 and 1
+    # (up to the float rounding of a different batch size, which these few steps do not show).
+    benchmark.run(config(tmp_path / "c", policies=[spec], first_seed=2, episodes=1, batch_size=1))
+    alone = (tmp_path / "c" / "episodes.csv").read_text().splitlines()[1].split(",")
+    assert alone[3:5] == ldp[2][3:5]  # outcome, time
+    assert float(alone[5]) == pytest.approx(float(ldp[2][5]), rel=1e-3)  # path length
     assert m["success"] + m["collision"] + m["stuck"] == pytest.approx(1.0)
 
 

@@ -287,6 +287,23 @@ def test_tiny_beta_makes_sampling_deterministic(sampler):
     assert torch.equal(c, e)
 
 
+@pytest.mark.parametrize("overrides", [dict(sampler="DDPM", num_inference_steps=10),
+                                       dict(sampler="DDIM", num_inference_steps=3, ddim_eta=1.0),
+                                       dict(sampler="DDIM", num_inference_steps=2, num_candidates=4)])
+def test_one_generator_per_env_makes_a_plan_independent_of_its_batch(overrides):
+    """With a generator per row (the benchmark's per-episode noise), an env's plan is the same
+    whether it plans alone or beside other envs; its candidates too."""
+    policy = make_policy(n_action_steps=2, **overrides)
+    obs = obs_batch(3)
+    if overrides.get("num_candidates"):
+        obs[COSTMAP_KEY][0] = 1.0  # env 0 in free space; envs 1 and 2 see clutter and draw extra candidates
+    together = policy.predict_action_chunk(obs, generator=[torch.Generator().manual_seed(s) for s in (5, 6, 7)])
+    alone = policy.predict_action_chunk({k: v[2:] for k, v in obs.items()}, generator=[torch.Generator().manual_seed(7)])
+    torch.testing.assert_close(together[2:], alone, atol=1e-5, rtol=1e-5)
+    with pytest.raises(ValueError, match="2 generators for a batch of 3"):
+        policy.predict_action_chunk(obs, generator=[torch.Generator(), torch.Generator()])
+
+
 # ---------------------------------------------------------------- w/o GP
 def test_without_global_path_removes_path_from_conditioning():
     with_gp = make_policy()

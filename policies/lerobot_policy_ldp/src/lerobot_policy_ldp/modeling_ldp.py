@@ -20,6 +20,7 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor, nn
 
+from diffusers.utils.torch_utils import randn_tensor
 from lerobot.policies.diffusion.modeling_diffusion import (
     DiffusionConditionalUnet1d,
     DiffusionRgbEncoder,
@@ -126,6 +127,18 @@ class ResNetCostmapEncoder(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         return self.out(self.rgb(x * 2.0 - 1.0))
+
+
+Generators = torch.Generator | list[torch.Generator] | None
+
+
+def standard_normal(shape: tuple, generator: Generators, like: Tensor) -> Tensor:
+    """N(0, 1) of `shape` on `like`'s device and dtype. `generator` is one generator, or a list of
+    one per row: then each row's draw depends only on its own generator, not on the batch it is
+    sampled in (the benchmark gives every episode its own)."""
+    if isinstance(generator, list) and len(generator) != shape[0]:
+        raise ValueError(f"{len(generator)} generators for a batch of {shape[0]}: give one per row, or one for all")
+    return randn_tensor(tuple(shape), generator=generator, device=like.device, dtype=like.dtype)
 
 
 class LdpModel(nn.Module):
@@ -311,7 +324,7 @@ class LdpModel(nn.Module):
         mean = (a_prev.sqrt() * cur_beta / b_t) * x0 + (cur_alpha.sqrt() * b_prev / b_t) * x
         if t > 0:
             var = torch.clamp(b_prev / b_t * cur_beta, min=1e-20)
-            z = torch.randn(x.shape, generator=generator, device=x.device, dtype=x.dtype)
+            z = standard_normal(x.shape, generator, x)
             mean = mean + noise_std_scale * var.sqrt() * z
         return mean
 
@@ -319,7 +332,7 @@ class LdpModel(nn.Module):
         self,
         global_cond: Tensor,
         noise: Tensor | None = None,
-        generator: torch.Generator | None = None,
+        generator: Generators = None,
         omega: float | None = None,
         num_inference_steps: int | None = None,
     ) -> Tensor:
@@ -332,7 +345,7 @@ class LdpModel(nn.Module):
         scale = math.sqrt(c.sample_scale)
         shape = (bsz, c.horizon, c.action_feature.shape[0])
         if noise is None:
-            noise = torch.randn(shape, generator=generator, device=global_cond.device, dtype=global_cond.dtype)
+            noise = standard_normal(shape, generator, global_cond)
         elif tuple(noise.shape) != shape:
             raise ValueError(f"noise has shape {tuple(noise.shape)}, expected {shape} (B, horizon, action_dim)")
         x = noise * scale
@@ -347,7 +360,7 @@ class LdpModel(nn.Module):
             else:
                 var_noise = None
                 if c.ddim_eta > 0:
-                    var_noise = scale * torch.randn(x.shape, generator=generator, device=x.device, dtype=x.dtype)
+                    var_noise = scale * standard_normal(x.shape, generator, x)
                 x = sched.step(eps, t_int, x, eta=c.ddim_eta, variance_noise=var_noise).prev_sample
         if c.clip_sample:
             x = x.clamp(-c.clip_sample_range, c.clip_sample_range)
@@ -385,6 +398,8 @@ class LdpModel(nn.Module):
         redo = first_hits.any(dim=-1)[:, 0].nonzero().flatten()
         if redo.numel() == 0:
             return first
+        if isinstance(generator, list):  # each env's extra candidates come from its own generator
+            generator = [generator[i] for i in redo.tolist() for _ in range(k - 1)]
         rest = self.conditional_sample(
             cond[redo].repeat_interleave(k - 1, dim=0),
             noise=None if noise is None else noise[redo, 1:].flatten(0, 1),
@@ -522,12 +537,13 @@ class LdpPolicy(PreTrainedPolicy):
     # ----- inference -----
     @torch.no_grad()
     def predict_action_chunk(
-        self, batch: dict[str, Tensor], noise: Tensor | None = None, generator: torch.Generator | None = None, **kw
+        self, batch: dict[str, Tensor], noise: Tensor | None = None, generator: Generators = None, **kw
     ) -> Tensor:
         """(B, n_action_steps, A) normalised actions.
 
         Online (queues filled by select_action): the queues' To latest observations.
         Offline (queues empty): the batch must carry the To axis, e.g. (B, To, 3, 84, 84).
+        `generator`: one torch.Generator for the batch, or a list of one per env.
         """
         model = self.sampling_model
         if any(len(q) > 0 for k, q in self._queues.items() if k != ACTION):
@@ -539,7 +555,7 @@ class LdpPolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def select_action(
-        self, batch: dict[str, Tensor], noise: Tensor | None = None, generator: torch.Generator | None = None
+        self, batch: dict[str, Tensor], noise: Tensor | None = None, generator: Generators = None
     ) -> Tensor:
         """One action (B, A) per call; plans a T-step chunk every n_action_steps calls and executes
         its steps To-1 .. To-1+Ta-1 (the step of the current observation onwards), as Diffusion Policy."""
