@@ -207,8 +207,8 @@ class LeRobotController(BatchController):
                        for k in self._obs_keys}
             t0 = time.perf_counter()
             with self.torch.inference_mode():
-                chunk = self.policy.predict_action_chunk(stacked, generator=[self._noise[s] for s in planning])
-            # chunk: (b, n_action_steps, A), normalised
+                chunk = self.policy.predict_action_chunk(  # (b, n_action_steps, A), normalised
+                    stacked, generator=[self._noise[s] for s in planning])
             self.plan_times.append(time.perf_counter() - t0)
             self.plan_batch.append(len(planning))
             b, n, a = chunk.shape
