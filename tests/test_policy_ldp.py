@@ -555,6 +555,7 @@ def test_package_ships_ema_weights_and_inference_overrides(tmp_path):
         for p in trained.ema_model.parameters():
             p.add_(0.5)
     trained.save_pretrained(tmp_path / "ckpt")
+    (tmp_path / "ckpt" / "train_config.json").write_text(json.dumps({"dataset": {"repo_id": "ldp-hub/ldp_nav"}}))
     (tmp_path / "note.md").write_text("## How this checkpoint was trained\nlerobot-train ...\n")
     out = package(PackageConfig(checkpoint=tmp_path / "ckpt", output=tmp_path / "shipped",
                                 training_note=tmp_path / "note.md", overrides={"n_action_steps": 2}))
@@ -562,7 +563,9 @@ def test_package_ships_ema_weights_and_inference_overrides(tmp_path):
     assert shipped.config.n_action_steps == 2 and not shipped.config.use_ema
     for name, p in shipped.model.named_parameters():
         assert torch.equal(p, dict(trained.ema_model.named_parameters())[name])
-    assert "How this checkpoint was trained" in (out / "README.md").read_text()
+    card = (out / "README.md").read_text()
+    assert "How this checkpoint was trained" in card
+    assert "datasets: ldp-hub/ldp_nav" in card and "Dataset: ldp-hub/ldp_nav." in card  # Hub metadata and prose
     assert json.loads((out / "config.json").read_text())["pretrained_path"] is None
     with pytest.raises(ValueError, match="would change the trained network"):
         package(PackageConfig(checkpoint=tmp_path / "ckpt", output=tmp_path / "x", overrides={"horizon": 16}))

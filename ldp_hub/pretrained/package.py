@@ -12,6 +12,7 @@ hardware, final loss) and the measured results.
 
 from __future__ import annotations
 
+import json
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -62,7 +63,8 @@ def package(cfg: PackageConfig) -> Path:
     for f in cfg.checkpoint.iterdir():
         if f.name.startswith(("policy_preprocessor", "policy_postprocessor")):
             shutil.copy2(f, tmp / f.name)
-    card = (tmp / "README.md").read_text() if (tmp / "README.md").exists() else "# LDP (pretrained)\n"
+    # The card names the training dataset (from lerobot-train's train_config.json) for the Hub.
+    card = str(shipped.generate_model_card(_dataset_repo_id(cfg.checkpoint), config.type, config.license, config.tags))
     for extra in (cfg.training_note, cfg.results):
         if extra is not None:
             card += "\n" + Path(extra).read_text()
@@ -75,6 +77,13 @@ def package(cfg: PackageConfig) -> Path:
         raise RuntimeError(f"shipped checkpoint is {size / 2**20:.1f} MiB, over the 25 MiB budget")
     print(f"shipped {cfg.output} ({size / 2**20:.1f} MiB)")
     return cfg.output
+
+
+def _dataset_repo_id(checkpoint: Path) -> str | None:
+    train_config = checkpoint / "train_config.json"
+    if not train_config.exists():
+        return None
+    return (json.loads(train_config.read_text()).get("dataset") or {}).get("repo_id")
 
 
 def main(argv: list[str] | None = None) -> int:
