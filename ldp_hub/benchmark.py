@@ -235,16 +235,24 @@ def _versions() -> dict:
     return out
 
 
+def plan_medians(plan_ms: list[float], plan_batch: list[int]) -> dict:
+    """Median time of one planning call and per env planned (a call plans for `batch` envs)."""
+    plan = np.array(plan_ms, dtype=float)
+    batch = np.array(plan_batch, dtype=float) if plan_batch else np.ones(len(plan))
+    return {"plan_ms_median": float(np.median(plan)) if len(plan) else None,
+            "plan_ms_per_env_median": float(np.median(plan / batch)) if len(plan) else None,
+            "plans": len(plan)}
+
+
 def write_outputs(cfg: BenchmarkConfig, jobs: list[JobResult], wall_s: float) -> dict:
     out = cfg.output_dir
     summary: dict = {}
     for j in jobs:
         m = summarize(j.results)
-        plan = np.array(j.plan_ms)
-        batch = np.array(j.plan_batch) if j.plan_batch else np.ones(1)
-        m["plan_ms_median"] = float(np.median(plan)) if len(plan) else None
-        m["plan_ms_per_env_median"] = float(np.median(plan / batch)) if len(plan) else None
-        m["plans"] = len(plan)
+        m.update(plan_medians(j.plan_ms, j.plan_batch))
+        # every plan's time and batch, so that `ldp-hub combine` can pool the runs of one row
+        m["plan_ms_all"] = [round(t, 3) for t in j.plan_ms]
+        m["plan_batch_all"] = list(j.plan_batch)
         m["wall_s"] = j.wall_s
         m["settings"] = j.settings
         summary.setdefault(j.policy, {})[j.scenario] = m

@@ -2,9 +2,10 @@
 
 Expensive policies (LDP with DDPM-100) and cheap ones (experts) can run as separate benchmark
 runs, on the same fixed test seeds, and still be reported in one table. The metrics are
-recomputed from each run's episodes.csv with the benchmark's own formulas; the planning and
-wall times are those each run recorded. With --seeds_in_common=true every row keeps only the
-seeds that all runs played for its scenario (a paired comparison on the same episodes).
+recomputed from each run's episodes.csv with the benchmark's own formulas; wall times add up,
+and planning medians are recomputed over the plans of all the runs of a row. With
+--seeds_in_common=true every row keeps only the seeds that all runs played for its scenario
+(a paired comparison on the same episodes).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pathlib import Path
 
 import draccus
 
+from .benchmark import plan_medians
 from .metrics import EpisodeResult, markdown_table, summarize
 
 
@@ -39,6 +41,19 @@ def _load_run(run: Path) -> tuple[dict, dict[tuple[str, str], list[EpisodeResult
                 r["scenario"], int(r["seed"]), r["outcome"], float(r["time_s"]),
                 float(r["path_length_m"]), float(r["shortest_path_length_m"])))
     return meta, rows
+
+
+def _pooled_plan_times(prev: dict, m: dict) -> dict:
+    """Planning medians over the plans of both runs. Runs written before the benchmark kept every
+    plan's time have only their own medians: those are listed per run, not merged into one."""
+    if "plan_ms_all" in prev and "plan_ms_all" in m:
+        times, batches = prev["plan_ms_all"] + m["plan_ms_all"], prev["plan_batch_all"] + m["plan_batch_all"]
+        return {**plan_medians(times, batches), "plan_ms_all": times, "plan_batch_all": batches}
+    pooled = {"plans": prev["plans"] + m["plans"]}
+    for k in ("plan_ms_median", "plan_ms_per_env_median"):
+        pooled[k] = None
+        pooled[f"{k}_per_run"] = prev.get(f"{k}_per_run", [prev[k]]) + m.get(f"{k}_per_run", [m[k]])
+    return pooled
 
 
 def combine(cfg: CombineConfig) -> dict:
@@ -66,7 +81,7 @@ def combine(cfg: CombineConfig) -> dict:
                                      f"{prev['run']} and {run}: a label may only merge runs of one setting")
                 episodes[key] = sorted(episodes[key] + results, key=lambda r: r.seed)
                 m = {**m, "run": f"{prev['run']} + {run}", "wall_s": prev["wall_s"] + m["wall_s"],
-                     "plans": prev["plans"] + m["plans"]}
+                     **_pooled_plan_times(prev, m)}
             else:
                 episodes[key] = results
             recorded[key] = m
@@ -82,8 +97,10 @@ def combine(cfg: CombineConfig) -> dict:
         m = summarize(results)
         m["seeds"] = [min(r.seed for r in results), max(r.seed for r in results)]
         m["episodes_played"] = len(results)
-        for k in ("plan_ms_median", "plan_ms_per_env_median", "plans", "wall_s", "settings", "run"):
-            m[k] = recorded[(p, sc)].get(k)
+        for k in ("plan_ms_median", "plan_ms_per_env_median", "plan_ms_median_per_run",
+                  "plan_ms_per_env_median_per_run", "plans", "wall_s", "settings", "run"):
+            if k in recorded[(p, sc)]:
+                m[k] = recorded[(p, sc)][k]
         summary.setdefault(p, {})[sc] = m
     lines = [f"Split {splits.pop()}; combined from {len(runs)} benchmark runs"
              + (" on the seeds all of them played" if cfg.seeds_in_common else "")
@@ -91,15 +108,20 @@ def combine(cfg: CombineConfig) -> dict:
     for sc in scenarios:
         rows = {p: summary[p][sc] for p in policies if sc in summary[p]}
         lines += [f"### {sc}", "", markdown_table(rows, title="policy"), ""]
-    lines += ["### planning time and wall time (as each run recorded them)", "",
+    lines += ["### planning time and wall time (over all the runs of a row)", "",
               "| policy | scenario | seeds | plan ms (batch, median) | plan ms per env | wall s | run |", "|---|---|---|---|---|---|---|"]
     fmt = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
+
+    def plan_cell(m: dict, k: str) -> str:
+        per_run = m.get(f"{k}_per_run")
+        return fmt(m[k]) if per_run is None else " / ".join(map(fmt, per_run)) + " (per run)"
+
     for p in policies:
         for sc in scenarios:
             if sc in summary[p]:
                 m = summary[p][sc]
-                lines.append(f"| {p} | {sc} | {m['seeds'][0]}..{m['seeds'][1]} | {fmt(m['plan_ms_median'])} | "
-                             f"{fmt(m['plan_ms_per_env_median'])} | {fmt(m['wall_s'])} | {m['run']} |")
+                lines.append(f"| {p} | {sc} | {m['seeds'][0]}..{m['seeds'][1]} | {plan_cell(m, 'plan_ms_median')} | "
+                             f"{plan_cell(m, 'plan_ms_per_env_median')} | {fmt(m['wall_s'])} | {m['run']} |")
     cfg.output_dir.mkdir(parents=True, exist_ok=True)
     (cfg.output_dir / "table.md").write_text("\n".join(lines) + "\n")
     (cfg.output_dir / "results.json").write_text(json.dumps({"runs": cfg.runs, "seeds_in_common": cfg.seeds_in_common,

@@ -19,7 +19,7 @@ def config(tmp_path, **kw):
 def test_same_seeds_give_the_same_table(tmp_path):
     a = benchmark.run(config(tmp_path / "a"))
     b = benchmark.run(config(tmp_path / "b"))
-    strip = lambda s: {k: v for k, v in s["pure_pursuit"]["dynamic"].items() if k not in ("wall_s", "plan_ms_median", "plan_ms_per_env_median")}  # noqa: E731
+    strip = lambda s: {k: v for k, v in s["pure_pursuit"]["dynamic"].items() if k not in ("wall_s", "plan_ms_median", "plan_ms_per_env_median", "plan_ms_all")}  # noqa: E731
     assert strip(a) == strip(b)
     csv_a = (tmp_path / "a" / "episodes.csv").read_text()
     assert csv_a == (tmp_path / "b" / "episodes.csv").read_text() and csv_a.count("\n") == 4
@@ -112,7 +112,21 @@ def test_combine_recomputes_the_tables_of_separate_runs(tmp_path):
     benchmark.run(config(tmp_path / "g", policies=["expert:global"], episodes=2, first_seed=2))
     more = combine.combine(combine.CombineConfig(runs=[str(tmp_path / "b"), str(tmp_path / "g")], output_dir=tmp_path / "h"))
     assert more["expert:global"]["dynamic"]["episodes"] == 4 and more["expert:global"]["dynamic"]["seeds"] == [0, 3]
+    # planning medians pool the plans of both runs (not the last run's median)
+    run_b, run_g = (json.loads((tmp_path / r / "results.json").read_text())["results"]["expert:global"]["dynamic"]
+                    for r in ("b", "g"))
+    pooled = benchmark.plan_medians(run_b["plan_ms_all"] + run_g["plan_ms_all"], run_b["plan_batch_all"] + run_g["plan_batch_all"])
+    assert {k: more["expert:global"]["dynamic"][k] for k in pooled} == pooled
+    assert pooled["plans"] == run_b["plans"] + run_g["plans"] > 0
     meta = json.loads((tmp_path / "g" / "results.json").read_text())
+    legacy = json.loads(json.dumps(meta))  # a run written before every plan's time was kept
+    del legacy["results"]["expert:global"]["dynamic"]["plan_ms_all"]
+    (tmp_path / "g" / "results.json").write_text(json.dumps(legacy))
+    mixed = combine.combine(combine.CombineConfig(runs=[str(tmp_path / "b"), str(tmp_path / "g")], output_dir=tmp_path / "j"))
+    row = mixed["expert:global"]["dynamic"]
+    assert row["plan_ms_per_env_median"] is None
+    assert row["plan_ms_per_env_median_per_run"] == [run_b["plan_ms_per_env_median"], run_g["plan_ms_per_env_median"]]
+    assert "(per run)" in (tmp_path / "j" / "table.md").read_text()
     meta["results"]["expert:global"]["dynamic"]["settings"] = {"horizon": 99}
     (tmp_path / "g" / "results.json").write_text(json.dumps(meta))
     with pytest.raises(ValueError, match=r"ran with different settings \['horizon'"):
