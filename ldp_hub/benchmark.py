@@ -30,7 +30,7 @@ from tqdm import tqdm
 from lerobot_env_ldp import GYM_IDS, SCENARIOS
 from lerobot_env_ldp.sim.scenarios import check_scenario, check_split
 
-from .metrics import EpisodeResult, markdown_table, outcome_of, spl_terms, summarize
+from .metrics import EpisodeResult, markdown_table, outcome_of, plan_medians, spl_terms, summarize
 
 log = logging.getLogger(__name__)
 
@@ -233,15 +233,6 @@ def _versions() -> dict:
         except metadata.PackageNotFoundError:
             out[dist] = None
     return out
-
-
-def plan_medians(plan_ms: list[float], plan_batch: list[int]) -> dict:
-    """Median time of one planning call and per env planned (a call plans for `batch` envs)."""
-    plan = np.array(plan_ms, dtype=float)
-    batch = np.array(plan_batch, dtype=float) if plan_batch else np.ones(len(plan))
-    return {"plan_ms_median": float(np.median(plan)) if len(plan) else None,
-            "plan_ms_per_env_median": float(np.median(plan / batch)) if len(plan) else None,
-            "plans": len(plan)}
 
 
 def write_outputs(cfg: BenchmarkConfig, jobs: list[JobResult], wall_s: float) -> dict:

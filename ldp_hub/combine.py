@@ -17,8 +17,7 @@ from pathlib import Path
 
 import draccus
 
-from .benchmark import plan_medians
-from .metrics import EpisodeResult, markdown_table, summarize
+from .metrics import EpisodeResult, markdown_table, plan_medians, summarize
 
 
 @dataclass

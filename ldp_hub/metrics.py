@@ -91,3 +91,12 @@ def markdown_table(rows: dict[str, dict], title: str = "method") -> str:
         spl = f"{m['spl']:.3f} [{m['spl_ci'][0]:.3f}, {m['spl_ci'][1]:.3f}]"
         lines.append(f"| {name} | {pct('success')} | {pct('collision')} | {pct('stuck')} | {t} | {spl} | {m['episodes']} |")
     return "\n".join(lines)
+
+
+def plan_medians(plan_ms: list[float], plan_batch: list[int]) -> dict:
+    """Median time of one planning call and per env planned (a call plans for `batch` envs)."""
+    plan = np.array(plan_ms, dtype=float)
+    batch = np.array(plan_batch, dtype=float) if plan_batch else np.ones(len(plan))
+    return {"plan_ms_median": float(np.median(plan)) if len(plan) else None,
+            "plan_ms_per_env_median": float(np.median(plan / batch)) if len(plan) else None,
+            "plans": len(plan)}

@@ -8,6 +8,7 @@ import pytest
 
 from ldp_hub import benchmark
 from ldp_hub.benchmark import BenchmarkConfig
+from ldp_hub.metrics import plan_medians
 
 
 def config(tmp_path, **kw):
@@ -115,7 +116,7 @@ def test_combine_recomputes_the_tables_of_separate_runs(tmp_path):
     # planning medians pool the plans of both runs (not the last run's median)
     run_b, run_g = (json.loads((tmp_path / r / "results.json").read_text())["results"]["expert:global"]["dynamic"]
                     for r in ("b", "g"))
-    pooled = benchmark.plan_medians(run_b["plan_ms_all"] + run_g["plan_ms_all"], run_b["plan_batch_all"] + run_g["plan_batch_all"])
+    pooled = plan_medians(run_b["plan_ms_all"] + run_g["plan_ms_all"], run_b["plan_batch_all"] + run_g["plan_batch_all"])
     assert {k: more["expert:global"]["dynamic"][k] for k in pooled} == pooled
     assert pooled["plans"] == run_b["plans"] + run_g["plans"] > 0
     meta = json.loads((tmp_path / "g" / "results.json").read_text())
