@@ -2,7 +2,9 @@
 
 Every (policy, scenario) job runs the same seeds (first_seed .. first_seed + episodes - 1 of
 the split) in waves of `batch_size` envs stepped together, so a LeRobot policy plans for the
-whole wave in one batched call. Jobs fan out over `workers` processes. Outputs, in
+whole wave in one batched call. Jobs fan out over `workers` processes; with `chunks` > 1 each
+(policy, scenario) job is split into that many seed ranges, so that one scenario can run on
+every worker at once, and the ranges are merged back before any metric is computed. Outputs, in
 output_dir: table.md (the paper's format, 95% intervals), results.json (metrics, planning
 times, sampler settings, seeds, versions, wall times), episodes.csv, bar_<metric>.png,
 overlay_<scenario>.png (every policy's trajectory on one episode) and GIFs of the chosen
@@ -43,7 +45,8 @@ class BenchmarkConfig:
     split: str = "test"
     first_seed: int = 0
     batch_size: int = 25  # envs per wave (LeRobot policies plan for all of them at once)
-    workers: int = 1  # processes; each runs whole (policy, scenario) jobs
+    workers: int = 1  # processes; each runs whole (policy, scenario) jobs, or chunks of them
+    chunks: int = 1  # seed ranges per (policy, scenario); chunks = workers runs one scenario on all
     device: str = "cpu"
     torch_threads: int = 1  # per worker
     # LDP checkpoints: keep batch_size env slots busy (a finished episode's slot starts the next
@@ -59,11 +62,18 @@ class BenchmarkConfig:
         for sc in self.scenarios:
             check_scenario(sc)
         check_split(self.split)
-        for name in ("episodes", "batch_size", "workers", "torch_threads"):
+        for name in ("episodes", "batch_size", "workers", "chunks", "torch_threads"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"--{name} must be positive, got {getattr(self, name)}")
         if self.first_seed < 0:
             raise ValueError(f"--first_seed must be >= 0, got {self.first_seed}")
+        if self.chunks > self.episodes:
+            raise ValueError(f"--chunks={self.chunks} is more than --episodes={self.episodes}; each chunk needs an episode")
+
+    def seed_chunks(self) -> list[list[int]]:
+        """The test seeds, split into `chunks` contiguous ranges of near-equal size."""
+        seeds = np.arange(self.first_seed, self.first_seed + self.episodes)
+        return [c.tolist() for c in np.array_split(seeds, self.chunks)]
 
 
 @dataclass
@@ -76,34 +86,53 @@ class JobResult:
     settings: dict
     trajectories: dict[int, list]  # seed -> [(x, y), ...] for the overlay
     gifs: list[str]
-    wall_s: float
+    wall_s: float  # from the job's start to its end; for merged chunks, from the first start to the last end
+    started: float = 0.0  # time.time() stamps, to merge the wall time of chunks run side by side
+    ended: float = 0.0
+    chunk_wall_s: list[float] = field(default_factory=list)
 
 
 def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9]+", "_", text).strip("_")[-60:]
 
 
-def run_job(spec: str, scenario: str, cfg: BenchmarkConfig, position: int = 0) -> JobResult:
+def run_job(spec: str, scenario: str, cfg: BenchmarkConfig, position: int = 0, seeds: list[int] | None = None) -> JobResult:
+    """Run `seeds` (default: all the config's seeds) of one scenario with one policy."""
     import torch
 
     from .controllers import make_controller
+
+    seeds = list(range(cfg.first_seed, cfg.first_seed + cfg.episodes)) if seeds is None else list(seeds)
 
     torch.set_num_threads(cfg.torch_threads)
     # Policies run in waves (lerobot-eval's semantics) draw their noise from torch's global
     # generator: seed it per job, so that the same command gives the same table. Streamed LDP
     # episodes draw from a generator of their own, seeded with the episode's seed.
-    torch.manual_seed(cfg.first_seed + SCENARIOS.index(scenario))
-    start = time.perf_counter()
+    torch.manual_seed(seeds[0] + SCENARIOS.index(scenario))
+    started, start = time.time(), time.perf_counter()
     controller = make_controller(spec, device=cfg.device)
-    seeds = list(range(cfg.first_seed, cfg.first_seed + cfg.episodes))
     results, trajectories, gifs = [], {}, []
     bar = tqdm(total=len(seeds), desc=f"{spec[-30:]} / {scenario}", unit="ep", position=position, leave=False)
     episodes = _stream_episodes if controller.streams and cfg.stream else _wave_episodes
     episodes(controller, spec, scenario, cfg, seeds, results, trajectories, gifs, bar)
     bar.close()
     results.sort(key=lambda r: r.seed)
+    wall = time.perf_counter() - start
     return JobResult(spec, scenario, results, [1e3 * t for t in controller.plan_times], controller.plan_batch,
-                     controller.settings, trajectories, gifs, time.perf_counter() - start)
+                     controller.settings, trajectories, gifs, wall, started, started + wall, [wall])
+
+
+def merge_chunks(chunks: list[JobResult]) -> JobResult:
+    """One (policy, scenario) job from the results of its seed chunks."""
+    first = chunks[0]
+    started, ended = min(c.started for c in chunks), max(c.ended for c in chunks)
+    return JobResult(
+        first.policy, first.scenario,
+        sorted((r for c in chunks for r in c.results), key=lambda r: r.seed),
+        [t for c in chunks for t in c.plan_ms], [b for c in chunks for b in c.plan_batch],
+        first.settings, {k: v for c in chunks for k, v in c.trajectories.items()},
+        [g for c in chunks for g in c.gifs], ended - started, started, ended,
+        [w for c in chunks for w in c.chunk_wall_s])
 
 
 RESULT_KEYS = ("is_success", "is_collision", "is_stuck", "elapsed_time", "path_length", "shortest_path_length")
@@ -245,6 +274,7 @@ def write_outputs(cfg: BenchmarkConfig, jobs: list[JobResult], wall_s: float) ->
         m["plan_ms_all"] = [round(t, 3) for t in j.plan_ms]
         m["plan_batch_all"] = list(j.plan_batch)
         m["wall_s"] = j.wall_s
+        m["chunk_wall_s"] = j.chunk_wall_s
         m["settings"] = j.settings
         summary.setdefault(j.policy, {})[j.scenario] = m
     tables = []
@@ -259,7 +289,9 @@ def write_outputs(cfg: BenchmarkConfig, jobs: list[JobResult], wall_s: float) ->
             plan_lines.append(f"| {p} | {sc} | {fmt(m['plan_ms_median'])} | {fmt(m['plan_ms_per_env_median'])} | {m['plans']} | {m['wall_s']:.1f} |")
     header = (f"Split {cfg.split}, seeds {cfg.first_seed}..{cfg.first_seed + cfg.episodes - 1} per scenario, "
               f"waves of {cfg.batch_size} envs. Rates: Wilson 95% intervals; time (successful episodes only) "
-              "and SPL (Anderson et al. 2018): bootstrap 95% intervals.\n")
+              "and SPL (Anderson et al. 2018): bootstrap 95% intervals."
+              + (f" Each (policy, scenario) ran as {cfg.chunks} seed chunks; its wall time runs from the first"
+                 " chunk's start to the last one's end." if cfg.chunks > 1 else "") + "\n")
     (out / "table.md").write_text(header + "\n" + "\n".join(tables) + "\n### planning time and wall time\n\n" + "\n".join(plan_lines) + f"\n\nTotal wall time {wall_s:.1f} s.\n")
     with open(out / "episodes.csv", "w", newline="") as f:
         w = csv.writer(f)
@@ -334,15 +366,19 @@ def run(cfg: BenchmarkConfig) -> dict:
         make_controller(spec, device=cfg.device)
     cfg.output_dir.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
-    jobs_args = [(p, sc, cfg, k % max(cfg.workers, 1)) for k, (p, sc) in enumerate((p, sc) for p in cfg.policies for sc in cfg.scenarios)]
+    pairs = [(p, sc) for p in cfg.policies for sc in cfg.scenarios]
+    # the chunks of one job are queued next to each other, so with chunks = workers they run together
+    jobs_args = [(p, sc, cfg, k % cfg.workers, seeds)
+                 for k, ((p, sc), seeds) in enumerate((pair, seeds) for pair in pairs for seeds in cfg.seed_chunks())]
     if cfg.workers == 1:
-        jobs = [run_job(*a) for a in jobs_args]
+        chunk_results = [run_job(*a) for a in jobs_args]
     else:
         os.environ.setdefault("OMP_NUM_THREADS", str(cfg.torch_threads))
         import multiprocessing as mp
 
         with ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("forkserver")) as pool:
-            jobs = list(pool.map(_run_job_args, jobs_args))
+            chunk_results = list(pool.map(_run_job_args, jobs_args))
+    jobs = [merge_chunks(chunk_results[k : k + cfg.chunks]) for k in range(0, len(chunk_results), cfg.chunks)]
     wall = time.perf_counter() - start
     summary = write_outputs(cfg, jobs, wall)
     print((cfg.output_dir / "table.md").read_text())

@@ -20,10 +20,27 @@ def config(tmp_path, **kw):
 def test_same_seeds_give_the_same_table(tmp_path):
     a = benchmark.run(config(tmp_path / "a"))
     b = benchmark.run(config(tmp_path / "b"))
-    strip = lambda s: {k: v for k, v in s["pure_pursuit"]["dynamic"].items() if k not in ("wall_s", "plan_ms_median", "plan_ms_per_env_median", "plan_ms_all")}  # noqa: E731
+    strip = lambda s: {k: v for k, v in s["pure_pursuit"]["dynamic"].items() if k not in ("wall_s", "chunk_wall_s", "plan_ms_median", "plan_ms_per_env_median", "plan_ms_all")}  # noqa: E731
     assert strip(a) == strip(b)
     csv_a = (tmp_path / "a" / "episodes.csv").read_text()
     assert csv_a == (tmp_path / "b" / "episodes.csv").read_text() and csv_a.count("\n") == 4
+
+
+def test_seed_chunks_merge_into_the_table_of_one_job(tmp_path):
+    """--chunks splits each (policy, scenario) into seed ranges (one scenario on every worker);
+    merged, they give the same episodes and rates as one job over all the seeds."""
+    whole = benchmark.run(config(tmp_path / "whole"))
+    cfg = config(tmp_path / "chunked", chunks=2)
+    assert cfg.seed_chunks() == [[0, 1], [2]]
+    chunked = benchmark.run(cfg)
+    csv_whole = (tmp_path / "whole" / "episodes.csv").read_text()
+    assert (tmp_path / "chunked" / "episodes.csv").read_text() == csv_whole
+    a, b = whole["pure_pursuit"]["dynamic"], chunked["pure_pursuit"]["dynamic"]
+    for key in ("success", "success_ci", "collision", "stuck", "time", "spl", "plans"):
+        assert a[key] == b[key], key
+    assert len(b["chunk_wall_s"]) == 2 and b["wall_s"] >= max(b["chunk_wall_s"])
+    assert (tmp_path / "chunked" / "gif_pure_pursuit_dynamic_1.gif").exists()
+    assert "2 seed chunks" in (tmp_path / "chunked" / "table.md").read_text()
 
 
 @pytest.mark.slow
@@ -49,6 +66,7 @@ def test_two_policy_comparison_writes_every_output(tmp_path):
         (dict(policies=["nobody/none"]), "cannot load a LeRobot policy"),
         (dict(scenarios=["forest"]), "unknown scenario 'forest'"),
         (dict(episodes=0), "--episodes must be positive"),
+        (dict(chunks=4), "--chunks=4 is more than --episodes=3"),
         (dict(policies=["expert:lazy"]), "unknown preference 'lazy'"),
     ],
 )
