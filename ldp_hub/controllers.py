@@ -6,7 +6,7 @@ A policy spec (the benchmark's --policies entries) names one of:
     <folder or Hub id>[@k=v;...]  a LeRobot checkpoint (any policy type whose plugin is
                                   installed), with optional config overrides separated by
                                   ';' (a ',' would split the --policies list), e.g.
-                                  ldp_hub/pretrained/ldp@sampler=DDIM;num_inference_steps=5;n_action_steps=2
+                                  ldp_hub/pretrained/ldp@sampler=DDIM;num_inference_steps=5;n_action_steps=1
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ from pathlib import Path
 PRETRAINED_LDP = Path(__file__).resolve().parent / "ldp"
 HUB_ID = "ldp-hub/ldp-nav"
 # The fast sampler setting of the benchmark (DDIM, few steps, guided). The shipped config
-# replans every 2 steps (n_action_steps=2), with either sampler.
+# plans anew at every step (n_action_steps=1), with either sampler.
 FAST_SAMPLER = {"sampler": "DDIM", "num_inference_steps": 5}
 
 
