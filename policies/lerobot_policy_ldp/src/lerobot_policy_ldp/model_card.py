@@ -27,7 +27,7 @@ Planner for Efficient Robot Navigation and Collision Avoidance*; original code {
 The denoising uses classifier-free guidance,
 `eps = eps(A, k) + omega * (eps(A, O, k) - eps(A, k))`, with a learned null embedding for the
 unconditional branch, and a sample scale beta on the sampling noise. The robot executes
-{{ c.n_action_steps }} actions of every plan, then replans ({{ replan_s }} s at 0.4 s per step).
+{{ c.n_action_steps }} action{{ 's' if c.n_action_steps != 1 else '' }} of every plan, then replans ({{ replan_s }} s at 0.4 s per step).
 
 This checkpoint was trained with [LeRobot](https://github.com/huggingface/lerobot) {{ lerobot_version }}
 and the `lerobot_policy_ldp` plugin (policy type `ldp`).
