@@ -103,7 +103,6 @@ def run_job(spec: str, scenario: str, cfg: BenchmarkConfig, position: int = 0, s
     from .controllers import make_controller
 
     seeds = list(range(cfg.first_seed, cfg.first_seed + cfg.episodes)) if seeds is None else list(seeds)
-
     torch.set_num_threads(cfg.torch_threads)
     # Policies run in waves (lerobot-eval's semantics) draw their noise from torch's global
     # generator: seed it per job, so that the same command gives the same table. Streamed LDP
@@ -366,10 +365,9 @@ def run(cfg: BenchmarkConfig) -> dict:
         make_controller(spec, device=cfg.device)
     cfg.output_dir.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
-    pairs = [(p, sc) for p in cfg.policies for sc in cfg.scenarios]
     # the chunks of one job are queued next to each other, so with chunks = workers they run together
-    jobs_args = [(p, sc, cfg, k % cfg.workers, seeds)
-                 for k, ((p, sc), seeds) in enumerate((pair, seeds) for pair in pairs for seeds in cfg.seed_chunks())]
+    chunks = [(p, sc, seeds) for p in cfg.policies for sc in cfg.scenarios for seeds in cfg.seed_chunks()]
+    jobs_args = [(p, sc, cfg, k % cfg.workers, seeds) for k, (p, sc, seeds) in enumerate(chunks)]
     if cfg.workers == 1:
         chunk_results = [run_job(*a) for a in jobs_args]
     else:
