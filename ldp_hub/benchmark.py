@@ -87,8 +87,7 @@ class JobResult:
     trajectories: dict[int, list]  # seed -> [(x, y), ...] for the overlay
     gifs: list[str]
     wall_s: float  # from the job's start to its end; for merged chunks, from the first start to the last end
-    started: float = 0.0  # time.time() stamps, to merge the wall time of chunks run side by side
-    ended: float = 0.0
+    started: float = 0.0  # time.time() stamp, to merge the wall time of chunks run side by side
     chunk_wall_s: list[float] = field(default_factory=list)
 
 
@@ -118,19 +117,19 @@ def run_job(spec: str, scenario: str, cfg: BenchmarkConfig, position: int = 0, s
     results.sort(key=lambda r: r.seed)
     wall = time.perf_counter() - start
     return JobResult(spec, scenario, results, [1e3 * t for t in controller.plan_times], controller.plan_batch,
-                     controller.settings, trajectories, gifs, wall, started, started + wall, [wall])
+                     controller.settings, trajectories, gifs, wall, started, [wall])
 
 
 def merge_chunks(chunks: list[JobResult]) -> JobResult:
     """One (policy, scenario) job from the results of its seed chunks."""
     first = chunks[0]
-    started, ended = min(c.started for c in chunks), max(c.ended for c in chunks)
+    started, ended = min(c.started for c in chunks), max(c.started + c.wall_s for c in chunks)
     return JobResult(
         first.policy, first.scenario,
         sorted((r for c in chunks for r in c.results), key=lambda r: r.seed),
         [t for c in chunks for t in c.plan_ms], [b for c in chunks for b in c.plan_batch],
         first.settings, {k: v for c in chunks for k, v in c.trajectories.items()},
-        [g for c in chunks for g in c.gifs], ended - started, started, ended,
+        [g for c in chunks for g in c.gifs], ended - started, started,
         [w for c in chunks for w in c.chunk_wall_s])
 
 
