@@ -5,7 +5,9 @@ runs, on the same fixed test seeds, and still be reported in one table. The metr
 recomputed from each run's episodes.csv with the benchmark's own formulas; wall times add up,
 and planning medians are recomputed over the plans of all the runs of a row. With
 --seeds_in_common=true every row keeps only the seeds that all runs played for its scenario
-(a paired comparison on the same episodes).
+(a paired comparison on the same episodes). table.md opens with one success table (a row per
+scenario, a column per policy, `--names` giving the columns short names), the form of the
+README's and the model card's result tables.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ class CombineConfig:
     runs: list[str] = field(default_factory=list)  # benchmark output dirs (results.json + episodes.csv)
     output_dir: Path = Path("outputs/combined")
     seeds_in_common: bool = False
+    names: list[str] = field(default_factory=list)  # column names of the policies, in order of first appearance
 
 
 def _load_run(run: Path) -> tuple[dict, dict[tuple[str, str], list[EpisodeResult]]]:
@@ -86,6 +89,8 @@ def combine(cfg: CombineConfig) -> dict:
             recorded[key] = m
     scenarios = list(dict.fromkeys(sc for _, sc in episodes))
     policies = list(dict.fromkeys(p for p, _ in episodes))
+    if cfg.names and len(cfg.names) != len(policies):
+        raise ValueError(f"--names has {len(cfg.names)} names for {len(policies)} policies {policies}")
     if cfg.seeds_in_common:
         for sc in scenarios:
             common = set.intersection(*({r.seed for r in res} for (p, s), res in episodes.items() if s == sc))
@@ -103,7 +108,8 @@ def combine(cfg: CombineConfig) -> dict:
         summary.setdefault(p, {})[sc] = m
     lines = [f"Split {splits.pop()}; combined from {len(runs)} benchmark runs"
              + (" on the seeds all of them played" if cfg.seeds_in_common else "")
-             + ". Rates: Wilson 95% intervals; time (successes only) and SPL: bootstrap 95% intervals.", ""]
+             + ". Rates: Wilson 95% intervals; time (successes only) and SPL: bootstrap 95% intervals.", "",
+             "### success % by scenario", "", success_table(summary, scenarios, policies, cfg.names or policies), ""]
     for sc in scenarios:
         rows = {p: summary[p][sc] for p in policies if sc in summary[p]}
         lines += [f"### {sc}", "", markdown_table(rows, title="policy"), ""]
@@ -126,6 +132,22 @@ def combine(cfg: CombineConfig) -> dict:
     (cfg.output_dir / "results.json").write_text(json.dumps({"runs": cfg.runs, "seeds_in_common": cfg.seeds_in_common,
                                                              "results": summary}, indent=2))
     return summary
+
+
+def success_table(summary: dict, scenarios: list[str], policies: list[str], names: list[str]) -> str:
+    """A row per scenario, a column per policy: success % [Wilson 95%], SPL and the episodes."""
+    lines = ["| scenario | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for sc in scenarios:
+        cells = []
+        for p in policies:
+            m = summary[p].get(sc)
+            if m is None:
+                cells.append("-")
+                continue
+            lo, hi = m["success_ci"]
+            cells.append(f"{100 * m['success']:.1f} [{100 * lo:.1f}, {100 * hi:.1f}], SPL {m['spl']:.3f} (n {m['episodes']})")
+        lines.append(f"| {sc} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def main(argv: list[str]) -> int:

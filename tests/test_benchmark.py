@@ -128,6 +128,16 @@ def test_combine_recomputes_the_tables_of_separate_runs(tmp_path):
                                                    output_dir=tmp_path / "d", seeds_in_common=True))
     assert paired["pure_pursuit"]["dynamic"]["episodes"] == 2 and paired["pure_pursuit"]["dynamic"]["seeds"] == [0, 1]
     assert "| expert:global |" in (tmp_path / "c" / "table.md").read_text()
+    named = combine.combine(combine.CombineConfig(runs=[str(tmp_path / "a"), str(tmp_path / "b")],
+                                                  output_dir=tmp_path / "k", names=["reference", "expert"]))
+    rate = 100 * named["expert:global"]["dynamic"]["success"]
+    lo, hi = (100 * v for v in named["expert:global"]["dynamic"]["success_ci"])
+    assert "| scenario | reference | expert |" in (tmp_path / "k" / "table.md").read_text()
+    assert f"| dynamic | {100 * a['pure_pursuit']['dynamic']['success']:.1f} " in (tmp_path / "k" / "table.md").read_text()
+    assert f"{rate:.1f} [{lo:.1f}, {hi:.1f}], SPL" in (tmp_path / "k" / "table.md").read_text()
+    with pytest.raises(ValueError, match="--names has 1 names for 2 policies"):
+        combine.combine(combine.CombineConfig(runs=[str(tmp_path / "a"), str(tmp_path / "b")],
+                                              output_dir=tmp_path / "l", names=["one"]))
     benchmark.run(config(tmp_path / "g", policies=["expert:global"], episodes=2, first_seed=2))
     more = combine.combine(combine.CombineConfig(runs=[str(tmp_path / "b"), str(tmp_path / "g")], output_dir=tmp_path / "h"))
     assert more["expert:global"]["dynamic"]["episodes"] == 4 and more["expert:global"]["dynamic"]["seeds"] == [0, 3]
