@@ -83,6 +83,8 @@ class GenerateConfig:
     keep: str = "success"  # "success": replace failed attempts; "all": keep attempt 0 with its outcome
     max_attempts: int = 50  # attempts per slot before giving up (keep=success)
     expert: str = "mppi"
+    # options of the expert (MPPIConfig fields), e.g. {arrival_radius: 0.3}; {} generated the shipped dataset
+    expert_options: dict = field(default_factory=dict)
     resume: bool = False
     overwrite: bool = False
     progress: bool = True
@@ -114,10 +116,12 @@ class GenerateConfig:
             raise GenerateError(f"unknown --keep={self.keep!r}; valid: {list(KEEP_MODES)}")
         if self.resume and self.overwrite:
             raise GenerateError("--resume and --overwrite exclude each other")
-        from .experts import EXPERTS
+        from .experts import make_expert
 
-        if self.expert not in EXPERTS:
-            raise GenerateError(f"unknown expert {self.expert!r}; valid experts: {sorted(EXPERTS)}")
+        try:
+            make_expert(self.expert, PREFERENCES[0], **self.expert_options)
+        except ValueError as err:
+            raise GenerateError(str(err)) from None
 
     def content_options(self) -> dict:
         """The options that decide the dataset's content (a resume must match them)."""
@@ -126,6 +130,8 @@ class GenerateConfig:
             "episodes": self.episodes, "repo_id": self.repo_id, "num_shards": self.num_shards,
             "shard_index": self.shard_index, "keep": self.keep, "max_attempts": self.max_attempts,
             "expert": self.expert,
+            # only when set, so that datasets written before the field existed still resume
+            **({"expert_options": dict(self.expert_options)} if self.expert_options else {}),
         }
 
 
@@ -193,14 +199,14 @@ def _worker_init() -> None:
 
 def compute_slot(job: tuple) -> dict:
     """Play the attempts of one slot and stage the kept episode. Returns its summary."""
-    g, scenario, preference, k, keep, max_attempts, expert_kind, staging = job
+    g, scenario, preference, k, keep, max_attempts, (expert_kind, expert_options), staging = job
     from .experts import make_expert
     from .recorder import make_env, run_episode
 
-    key = (scenario, preference, expert_kind)
+    key = (scenario, preference, expert_kind, tuple(sorted(expert_options.items())))
     if key not in _WORKER:
         _WORKER.clear()
-        _WORKER[key] = (make_env(scenario, "train"), make_expert(expert_kind, preference))
+        _WORKER[key] = (make_env(scenario, "train"), make_expert(expert_kind, preference, **expert_options))
     env, expert = _WORKER[key]
     attempts = []
     for j in range(max_attempts if keep == "success" else 1):
@@ -402,7 +408,7 @@ def generate(cfg: GenerateConfig) -> Path:
         path = staging / f"slot-{g:07d}.npz"
         if path.exists():
             staged[g] = path
-    todo = [(g, s, p, k, cfg.keep, cfg.max_attempts, cfg.expert, str(staging))
+    todo = [(g, s, p, k, cfg.keep, cfg.max_attempts, (cfg.expert, cfg.expert_options), str(staging))
             for g, s, p, k in slots if g not in staged]
     log.info("%d slots in this shard: %d staged, %d to compute with %d worker(s)", len(slots), len(staged), len(todo), cfg.workers)
 
@@ -434,7 +440,7 @@ def generate(cfg: GenerateConfig) -> Path:
                     except Exception as err:  # noqa: BLE001 - any unreadable file is recomputed
                         _quarantine(staged[g], repr(err))
                         s, p, k = next(slot[1:] for slot in slots if slot[0] == g)
-                        compute_slot((g, s, p, k, cfg.keep, cfg.max_attempts, cfg.expert, str(staging)))
+                        compute_slot((g, s, p, k, cfg.keep, cfg.max_attempts, (cfg.expert, cfg.expert_options), str(staging)))
                         meta, data = load_staged(staging / f"slot-{g:07d}.npz")
                 else:
                     next(computed)

@@ -80,3 +80,20 @@ def test_summarize_spl():
     s = summarize(rows)
     assert s["success"] == 0.5 and s["stuck"] == 0.5 and s["collision"] == 0.0
     assert s["spl"] == pytest.approx(0.4) and s["time_s"] == 10.0
+
+
+def test_arrival_radius_ends_the_slow_approach_to_the_goal():
+    """With arrival_radius the cost-to-go ends on arrival, so the expert no longer slows down to
+    arrive at its horizon's end; the default keeps the behaviour that generated the dataset."""
+    env = make_env("static", "test")
+    runs = {r: run_episode(env, make_expert("mppi", "global", arrival_radius=r), "static", "global", 0, record=True)
+            for r in (0.0, 0.3)}
+    near_speed = {}
+    for r, rec in runs.items():
+        assert rec.outcome == "success"
+        dist = np.hypot(rec.frames["state"][:, 0], rec.frames["state"][:, 1])
+        near_speed[r] = float(np.mean(rec.frames["action"][dist < 1.0, 0]))
+    assert near_speed[0.3] > near_speed[0.0] + 0.1
+    assert runs[0.3].elapsed_time < runs[0.0].elapsed_time
+    with pytest.raises(ValueError, match=r"unknown MPPI option\(s\) \['arrival'\]"):
+        make_expert("mppi", "global", arrival=0.3)

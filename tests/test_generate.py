@@ -299,6 +299,8 @@ def test_corrupt_staged_file_is_quarantined_and_recomputed(one_run, tmp_path):
     ({"workers": 0}, "--workers must be a positive integer"),
     ({"keep": "some"}, "unknown --keep='some'"),
     ({"num_shards": 2, "shard_index": 2}, "--shard_index must be in [0, 2)"),
+    ({"expert": "sac"}, "unknown expert 'sac'"),
+    ({"expert_options": "{arrival: 0.3}"}, "unknown MPPI option(s) ['arrival']"),
 ])
 def test_bad_options(tmp_path, capsys, override, needle):
     root = tmp_path / "ds"
@@ -342,3 +344,13 @@ def test_corrupt_state_and_partial_root(tmp_path, capsys):
     (partial / gen.SIDECAR).write_text(json.dumps({"status": "complete", "options": opts}))
     assert gen.main(generate_args(partial, resume=True)) == gen.EXIT_USAGE
     assert "partial root" in capsys.readouterr().err
+
+
+def test_expert_options_reach_the_expert_and_the_sidecar(one_run, tmp_path):
+    """--expert_options is passed to every worker's expert and recorded with the content options
+    (so a resume must match it); left empty, the options are those of datasets written before it."""
+    assert "expert_options" not in gen.GenerateConfig(root=str(tmp_path / "x"), episodes=1).content_options()
+    root = make_dataset(tmp_path / "arrive", workers=1, expert_options="{arrival_radius: 0.3}")
+    assert sidecar(root)["options"]["expert_options"] == {"arrival_radius": 0.3}
+    slow, quick = ({(e["scenario"], e["preference"]): e["elapsed_time"] for e in sidecar(r)["episodes"]} for r in (one_run, root))
+    assert sum(quick.values()) < sum(slow.values())  # the expert no longer slows down at the goal

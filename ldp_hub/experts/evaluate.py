@@ -30,14 +30,15 @@ class EvaluateConfig:
     episodes: int = 200
     split: str = "test"
     expert: str = "mppi"
+    expert_options: dict = field(default_factory=dict)  # e.g. {arrival_radius: 0.3} (MPPIConfig fields)
     workers: int = 1
     output: str | None = None  # JSON path
 
 
 def _run(job):
-    scenario, preference, split, expert_kind, start, stop = job
+    scenario, preference, split, expert_kind, options, start, stop = job
     env = make_env(scenario, split)
-    expert = make_expert(expert_kind, preference)
+    expert = make_expert(expert_kind, preference, **options)
     out = []
     for k in range(start, stop):
         r = run_episode(env, expert, scenario, preference, k, record=False)
@@ -65,7 +66,7 @@ def evaluate(cfg: EvaluateConfig) -> list[dict]:
     advances together; the JSON output is rewritten after each job (partial rows say how
     many episodes they hold)."""
     chunk = 10
-    jobs = [(s, p, cfg.split, cfg.expert, a, min(a + chunk, cfg.episodes))
+    jobs = [(s, p, cfg.split, cfg.expert, cfg.expert_options, a, min(a + chunk, cfg.episodes))
             for a in range(0, cfg.episodes, chunk) for s in cfg.scenarios for p in cfg.preferences]
     collected: dict[tuple, list] = {(s, p): [] for s in cfg.scenarios for p in cfg.preferences}
     rows: list[dict] = []

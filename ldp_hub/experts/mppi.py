@@ -64,6 +64,10 @@ class MPPIConfig:
     noise_correlation: float = 0.7  # share of the noise that is constant along a sequence
     waypoint: int = GLOBAL_WAYPOINT
     switch_distance: float = GLOBAL_SWITCH_DISTANCE
+    # > 0: a rollout's cost-to-go ends (is 0) from the step it comes this close to the goal (the
+    # env's goal tolerance is 0.3 m). 0, the default that generated the shipped dataset: the cost
+    # weighs the distance at the horizon's end, so the expert slows to about 0.1 m/s near the goal.
+    arrival_radius: float = 0.0
 
 
 class MPPIExpert(Expert):
@@ -72,6 +76,9 @@ class MPPIExpert(Expert):
     def __init__(self, preference: str, config: MPPIConfig | None = None, **overrides):
         super().__init__(preference)
         cfg = config or MPPIConfig()
+        unknown = sorted(set(overrides) - set(cfg.__dict__))
+        if unknown:
+            raise ValueError(f"unknown MPPI option(s) {unknown}; valid: {sorted(cfg.__dict__)}")
         if overrides:
             cfg = MPPIConfig(**{**cfg.__dict__, **overrides})
         self.cfg = cfg
@@ -222,6 +229,9 @@ class MPPIExpert(Expert):
         bearing = np.arctan2(target[1] - ys, target[0] - xs) - yaws
         bearing = np.abs((bearing + np.pi) % (2 * np.pi) - np.pi)
         ttg = dist + cfg.w_heading * self.turn_radius * bearing * np.minimum(dist, 1.0)
+        if cfg.arrival_radius > 0 and np.array_equal(target, self.goal):
+            near = np.hypot(xs - self.goal[0], ys - self.goal[1]) < cfg.arrival_radius
+            ttg = np.where(np.logical_or.accumulate(near, axis=1), 0.0, ttg)
         cost += cfg.w_goal_terminal * ttg[:, -1] + cfg.w_goal_running * ttg.mean(axis=1)
         prev = np.concatenate([np.broadcast_to(np.array([state[3], state[4]]), (k, 1, 2)), u[:, :-1]], axis=1)
         du = u - prev
