@@ -197,6 +197,11 @@ def _worker_init() -> None:
     logging.getLogger().setLevel(logging.WARNING)
 
 
+def slot_job(cfg: GenerateConfig, g: int, scenario: str, preference: str, k: int, staging: Path) -> tuple:
+    """The picklable job of one slot for compute_slot."""
+    return (g, scenario, preference, k, cfg.keep, cfg.max_attempts, (cfg.expert, cfg.expert_options), str(staging))
+
+
 def compute_slot(job: tuple) -> dict:
     """Play the attempts of one slot and stage the kept episode. Returns its summary."""
     g, scenario, preference, k, keep, max_attempts, (expert_kind, expert_options), staging = job
@@ -408,8 +413,7 @@ def generate(cfg: GenerateConfig) -> Path:
         path = staging / f"slot-{g:07d}.npz"
         if path.exists():
             staged[g] = path
-    todo = [(g, s, p, k, cfg.keep, cfg.max_attempts, (cfg.expert, cfg.expert_options), str(staging))
-            for g, s, p, k in slots if g not in staged]
+    todo = [slot_job(cfg, g, s, p, k, staging) for g, s, p, k in slots if g not in staged]
     log.info("%d slots in this shard: %d staged, %d to compute with %d worker(s)", len(slots), len(staged), len(todo), cfg.workers)
 
     if build.exists():
@@ -440,7 +444,7 @@ def generate(cfg: GenerateConfig) -> Path:
                     except Exception as err:  # noqa: BLE001 - any unreadable file is recomputed
                         _quarantine(staged[g], repr(err))
                         s, p, k = next(slot[1:] for slot in slots if slot[0] == g)
-                        compute_slot((g, s, p, k, cfg.keep, cfg.max_attempts, (cfg.expert, cfg.expert_options), str(staging)))
+                        compute_slot(slot_job(cfg, g, s, p, k, staging))
                         meta, data = load_staged(staging / f"slot-{g:07d}.npz")
                 else:
                     next(computed)
