@@ -375,7 +375,8 @@ def prepare_root(cfg: GenerateConfig) -> tuple[Path, bool]:
             raise GenerateError(
                 f"--resume=true: {root} is not an ldp-hub generation root (no {SIDECAR} and no "
                 f"{STAGING}/state.json); it holds {entries[:5]}")
-        diff = {k: (recorded.get(k), v) for k, v in options.items() if recorded.get(k) != v}
+        diff = {k: (recorded.get(k), options.get(k)) for k in sorted(options.keys() | recorded.keys())
+                if recorded.get(k) != options.get(k)}  # a key on one side only differs too
         if diff:
             raise GenerateError(f"--resume=true with options that differ from the recorded run "
                                 f"(recorded, given): {diff}")

@@ -132,9 +132,10 @@ def test_combine_recomputes_the_tables_of_separate_runs(tmp_path):
                                                   output_dir=tmp_path / "k", names=["reference", "expert"]))
     rate = 100 * named["expert:global"]["dynamic"]["success"]
     lo, hi = (100 * v for v in named["expert:global"]["dynamic"]["success_ci"])
-    assert "| scenario | reference | expert |" in (tmp_path / "k" / "table.md").read_text()
-    assert f"| dynamic | {100 * a['pure_pursuit']['dynamic']['success']:.1f} " in (tmp_path / "k" / "table.md").read_text()
-    assert f"{rate:.1f} [{lo:.1f}, {hi:.1f}], SPL" in (tmp_path / "k" / "table.md").read_text()
+    table = (tmp_path / "k" / "table.md").read_text()
+    assert "| scenario | reference | expert |" in table
+    assert f"| dynamic | {100 * a['pure_pursuit']['dynamic']['success']:.1f} " in table
+    assert f"{rate:.1f} [{lo:.1f}, {hi:.1f}], SPL" in table
     with pytest.raises(ValueError, match="--names has 1 names for 2 policies"):
         combine.combine(combine.CombineConfig(runs=[str(tmp_path / "a"), str(tmp_path / "b")],
                                               output_dir=tmp_path / "l", names=["one"]))

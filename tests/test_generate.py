@@ -346,7 +346,7 @@ def test_corrupt_state_and_partial_root(tmp_path, capsys):
     assert "partial root" in capsys.readouterr().err
 
 
-def test_expert_options_reach_the_expert_and_the_sidecar(one_run, tmp_path):
+def test_expert_options_reach_the_expert_and_the_sidecar(one_run, tmp_path, capsys):
     """--expert_options is passed to every worker's expert and recorded with the content options
     (so a resume must match it); left empty, the options are those of datasets written before it."""
     assert "expert_options" not in gen.GenerateConfig(root=str(tmp_path / "x"), episodes=1).content_options()
@@ -354,3 +354,6 @@ def test_expert_options_reach_the_expert_and_the_sidecar(one_run, tmp_path):
     assert sidecar(root)["options"]["expert_options"] == {"arrival_radius": 0.3}
     slow, quick = ({(e["scenario"], e["preference"]): e["elapsed_time"] for e in sidecar(r)["episodes"]} for r in (one_run, root))
     assert sum(quick.values()) < sum(slow.values())  # the expert no longer slows down at the goal
+    # a resume without the options would continue another dataset: refused, naming the difference
+    assert gen.main(generate_args(root, resume=True)) == gen.EXIT_USAGE
+    assert "expert_options" in capsys.readouterr().err

@@ -229,7 +229,7 @@ class MPPIExpert(Expert):
         bearing = np.arctan2(target[1] - ys, target[0] - xs) - yaws
         bearing = np.abs((bearing + np.pi) % (2 * np.pi) - np.pi)
         ttg = dist + cfg.w_heading * self.turn_radius * bearing * np.minimum(dist, 1.0)
-        if cfg.arrival_radius > 0 and np.array_equal(target, self.goal):
+        if cfg.arrival_radius > 0 and target is self.goal_target:
             near = np.hypot(xs - self.goal[0], ys - self.goal[1]) < cfg.arrival_radius
             ttg = np.where(np.logical_or.accumulate(near, axis=1), 0.0, ttg)
         cost += cfg.w_goal_terminal * ttg[:, -1] + cfg.w_goal_running * ttg.mean(axis=1)
