@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ldp_hub.experts import GLOBAL_WAYPOINT, make_expert, preference_target
-from ldp_hub.experts.evaluate import summarize
+from ldp_hub.experts.evaluate import EvaluateConfig, evaluate, summarize
 from ldp_hub.recorder import make_env, run_episode
 
 
@@ -37,6 +37,23 @@ def test_unknown_expert_and_preference():
         make_expert("sac", "local")
     with pytest.raises(ValueError, match="unknown preference 'middle'"):
         make_expert("mppi", "middle")
+
+
+@pytest.mark.parametrize("bad, message", [
+    ({"preferences": ["goal"]}, "unknown preference 'goal'"),
+    ({"scenarios": ["forest"]}, "unknown scenario 'forest'"),
+    ({"split": "val"}, "unknown split 'val'"),
+    ({"episodes": 0}, "--episodes=0"),
+    ({"expert_options": {"radius": 0.3}}, "radius"),
+])
+def test_evaluate_checks_its_settings_before_any_worker_starts(bad, message, tmp_path, monkeypatch):
+    import ldp_hub.experts.evaluate as evaluate_module
+
+    monkeypatch.setattr(evaluate_module.mp, "get_context", lambda *a: pytest.fail("a worker pool was started"))
+    out = tmp_path / "rows.json"
+    with pytest.raises(ValueError, match=message):
+        evaluate(EvaluateConfig(**{"episodes": 1, "workers": 2, "output": str(out), **bad}))
+    assert not out.exists()
 
 
 def test_expert_is_deterministic_and_within_limits():

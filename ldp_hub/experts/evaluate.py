@@ -17,6 +17,8 @@ from pathlib import Path
 import draccus
 import numpy as np
 
+from lerobot_env_ldp.sim.scenarios import check_scenario, check_split
+
 from ..recorder import make_env, run_episode
 from . import PREFERENCES, make_expert
 
@@ -64,7 +66,14 @@ def summarize(results: list[tuple]) -> dict:
 def evaluate(cfg: EvaluateConfig) -> list[dict]:
     """Jobs of `chunk` episodes, ordered chunk-major so that every (scenario, preference)
     advances together; the JSON output is rewritten after each job (partial rows say how
-    many episodes they hold)."""
+    many episodes they hold). The settings are checked here, before any worker starts."""
+    if cfg.episodes < 1:
+        raise ValueError(f"--episodes={cfg.episodes}: expected at least 1")
+    check_split(cfg.split)
+    for s in cfg.scenarios:
+        check_scenario(s)
+    for p in cfg.preferences:
+        make_expert(cfg.expert, p, **cfg.expert_options)
     chunk = 10
     jobs = [(s, p, cfg.split, cfg.expert, cfg.expert_options, a, min(a + chunk, cfg.episodes))
             for a in range(0, cfg.episodes, chunk) for s in cfg.scenarios for p in cfg.preferences]
