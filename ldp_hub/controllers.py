@@ -2,7 +2,8 @@
 
 A policy spec (the benchmark's --policies entries) names one of:
     pure_pursuit                  the reference controller
-    expert:<preference>           the privileged MPPI expert, preference local or global
+    expert:<preference>[@k=v;...] the privileged MPPI expert, preference local or global, with
+                                  optional MPPIConfig options, e.g. expert:global@arrival_radius=0.3
     <folder or Hub id>[@k=v;...]  a LeRobot checkpoint (any policy type whose plugin is
                                   installed), with optional config overrides separated by
                                   ';' (a ',' would split the --policies list), e.g.
@@ -60,16 +61,18 @@ class PurePursuitController(BatchController):
 class ExpertController(BatchController):
     """One privileged expert per env; it reads each env's true state."""
 
-    def __init__(self, preference: str):
+    def __init__(self, spec: str):
         super().__init__()
         from .experts import make_expert
 
+        preference, _, option_text = spec.removeprefix("expert:").partition("@")
+        options = _parse_overrides(option_text)
         self.preference = preference
         self.experts = []
-        self._make = lambda: make_expert("mppi", preference)
-        self._make()  # validates the preference now
-        self.label = f"expert:{preference}"
-        self.settings = {"kind": "MPPI expert", "preference": preference}
+        self._make = lambda: make_expert("mppi", preference, **options)
+        self._make()  # validates the preference and the options now
+        self.label = spec
+        self.settings = {"kind": "MPPI expert", "preference": preference, **options}
 
     def reset(self, vec, seeds):
         self.experts = [self._make() for _ in seeds]
@@ -244,7 +247,7 @@ def make_controller(spec: str, device: str = "cpu") -> BatchController:
     if spec == "pure_pursuit":
         return PurePursuitController()
     if spec.startswith("expert:"):
-        return ExpertController(spec.split(":", 1)[1])
+        return ExpertController(spec)
     path = spec.partition("@")[0]
     if not Path(path).exists() and path.count("/") != 1:
         raise ValueError(

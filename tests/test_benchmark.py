@@ -59,6 +59,19 @@ def test_two_policy_comparison_writes_every_output(tmp_path):
     assert "### static" in table and "| expert:global |" in table
 
 
+def test_expert_spec_options_reach_the_expert_and_the_table(tmp_path):
+    from ldp_hub.controllers import make_controller
+
+    spec = "expert:global@arrival_radius=0.3"
+    controller = make_controller(spec)
+    assert controller._make().cfg.arrival_radius == 0.3 and controller.settings["arrival_radius"] == 0.3
+    assert make_controller("expert:global")._make().cfg.arrival_radius == 0.0
+    benchmark.run(config(tmp_path, policies=[spec], scenarios=["static"], episodes=1))
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert set(data["results"]) == {spec}
+    assert f"| {spec} |" in (tmp_path / "table.md").read_text()
+
+
 @pytest.mark.parametrize(
     "kw, message",
     [
@@ -68,6 +81,7 @@ def test_two_policy_comparison_writes_every_output(tmp_path):
         (dict(episodes=0), "--episodes must be positive"),
         (dict(chunks=4), "--chunks=4 is more than --episodes=3"),
         (dict(policies=["expert:lazy"]), "unknown preference 'lazy'"),
+        (dict(policies=["expert:global@radius=0.3"]), "radius"),
     ],
 )
 def test_bad_input_is_refused_before_any_episode(tmp_path, kw, message, monkeypatch):
