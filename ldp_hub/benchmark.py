@@ -33,6 +33,7 @@ from lerobot_env_ldp import GYM_IDS, SCENARIOS
 from lerobot_env_ldp.sim.scenarios import check_scenario, check_split
 
 from .metrics import EpisodeResult, markdown_table, outcome_of, plan_medians, spl_terms, summarize
+from .paper import PAPER_NOTE, paper_row
 
 log = logging.getLogger(__name__)
 
@@ -278,7 +279,8 @@ def write_outputs(cfg: BenchmarkConfig, jobs: list[JobResult], wall_s: float) ->
     tables = []
     for sc in cfg.scenarios:
         rows = {p: summary[p][sc] for p in cfg.policies}
-        tables.append(f"### {sc}\n\n{markdown_table(rows, title='policy')}\n")
+        reported = paper_row(sc) if cfg.split == "test" else None
+        tables.append(f"### {sc}\n\n{markdown_table(rows, title='policy')}\n" + (f"{reported}\n" if reported else ""))
     plan_lines = ["| policy | scenario | plan ms (batch, median) | plan ms per env | plans | wall s |", "|---|---|---|---|---|---|"]
     for p in cfg.policies:
         for sc in cfg.scenarios:
@@ -289,7 +291,8 @@ def write_outputs(cfg: BenchmarkConfig, jobs: list[JobResult], wall_s: float) ->
               f"waves of {cfg.batch_size} envs. Rates: Wilson 95% intervals; time (successful episodes only) "
               "and SPL (Anderson et al. 2018): bootstrap 95% intervals."
               + (f" Each (policy, scenario) ran as {cfg.chunks} seed chunks; its wall time runs from the first"
-                 " chunk's start to the last one's end." if cfg.chunks > 1 else "") + "\n")
+                 " chunk's start to the last one's end." if cfg.chunks > 1 else "")
+              + (" " + PAPER_NOTE if cfg.split == "test" else "") + "\n")
     (out / "table.md").write_text(header + "\n" + "\n".join(tables) + "\n### planning time and wall time\n\n" + "\n".join(plan_lines) + f"\n\nTotal wall time {wall_s:.1f} s.\n")
     with open(out / "episodes.csv", "w", newline="") as f:
         w = csv.writer(f)

@@ -20,6 +20,7 @@ from pathlib import Path
 import draccus
 
 from .metrics import EpisodeResult, markdown_table, plan_medians, summarize
+from .paper import PAPER_LABEL, PAPER_LDP, PAPER_NOTE, paper_row
 
 
 @dataclass
@@ -106,13 +107,18 @@ def combine(cfg: CombineConfig) -> dict:
             if k in recorded[(p, sc)]:
                 m[k] = recorded[(p, sc)][k]
         summary.setdefault(p, {})[sc] = m
-    lines = [f"Split {splits.pop()}; combined from {len(runs)} benchmark runs"
+    split = splits.pop()
+    with_paper = split == "test"
+    lines = [f"Split {split}; combined from {len(runs)} benchmark runs"
              + (" on the seeds all of them played" if cfg.seeds_in_common else "")
-             + ". Rates: Wilson 95% intervals; time (successes only) and SPL: bootstrap 95% intervals.", "",
-             "### success % by scenario", "", success_table(summary, scenarios, policies, cfg.names or policies), ""]
+             + ". Rates: Wilson 95% intervals; time (successes only) and SPL: bootstrap 95% intervals."
+             + (" " + PAPER_NOTE if with_paper else ""), "",
+             "### success % by scenario", "",
+             success_table(summary, scenarios, policies, cfg.names or policies, with_paper), ""]
     for sc in scenarios:
         rows = {p: summary[p][sc] for p in policies if sc in summary[p]}
-        lines += [f"### {sc}", "", markdown_table(rows, title="policy"), ""]
+        reported = paper_row(sc) if with_paper else None
+        lines += [f"### {sc}", "", markdown_table(rows, title="policy"), *([reported] if reported else []), ""]
     lines += ["### planning time and wall time (over all the runs of a row)", "",
               "| policy | scenario | seeds | plan ms (batch, median) | plan ms per env | wall s | run |", "|---|---|---|---|---|---|---|"]
     fmt = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
@@ -134,9 +140,12 @@ def combine(cfg: CombineConfig) -> dict:
     return summary
 
 
-def success_table(summary: dict, scenarios: list[str], policies: list[str], names: list[str]) -> str:
-    """A row per scenario, a column per policy: success % [Wilson 95%], SPL and the episodes."""
-    lines = ["| scenario | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+def success_table(summary: dict, scenarios: list[str], policies: list[str], names: list[str],
+                  with_paper: bool = False) -> str:
+    """A row per scenario, a column per policy: success % [Wilson 95%], SPL and the episodes;
+    `with_paper` adds the paper's reported LDP success as a last column."""
+    columns = names + ([PAPER_LABEL] if with_paper else [])
+    lines = ["| scenario | " + " | ".join(columns) + " |", "|---|" + "---|" * len(columns)]
     for sc in scenarios:
         cells = []
         for p in policies:
@@ -146,6 +155,8 @@ def success_table(summary: dict, scenarios: list[str], policies: list[str], name
                 continue
             lo, hi = m["success_ci"]
             cells.append(f"{100 * m['success']:.1f} [{100 * lo:.1f}, {100 * hi:.1f}], SPL {m['spl']:.3f} (n {m['episodes']})")
+        if with_paper:
+            cells.append(f"{100 * PAPER_LDP[sc]['success']:.1f}" if sc in PAPER_LDP else "-")
         lines.append(f"| {sc} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

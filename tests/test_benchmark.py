@@ -26,6 +26,11 @@ def test_same_seeds_give_the_same_table(tmp_path):
     assert csv_a == (tmp_path / "b" / "episodes.csv").read_text() and csv_a.count("\n") == 4
 
 
+def test_the_paper_row_is_left_out_off_the_test_split(tmp_path):
+    benchmark.run(config(tmp_path, split="train", first_seed=100000, episodes=1, gif_seeds=[]))
+    assert "paper's LDP" not in (tmp_path / "table.md").read_text()
+
+
 def test_seed_chunks_merge_into_the_table_of_one_job(tmp_path):
     """--chunks splits each (policy, scenario) into seed ranges (one scenario on every worker);
     merged, they give the same episodes and rates as one job over all the seeds."""
@@ -57,6 +62,10 @@ def test_two_policy_comparison_writes_every_output(tmp_path):
     assert data["seeds"] == [0, 1] and data["versions"]["lerobot"] == "0.6.1"
     table = (tmp_path / "table.md").read_text()
     assert "### static" in table and "| expert:global |" in table
+    # the paper's reported LDP row closes each scenario's table of the test split
+    static = table[table.index("### static"):table.index("### maze")]
+    assert static.rstrip().endswith("| paper's LDP (reported) | 95.7 | 1.4 | 2.9 | 23.6 | 0.654* | 1000 |")
+    assert "not comparable" in table
 
 
 def test_expert_spec_options_reach_the_expert_and_the_table(tmp_path):
@@ -147,7 +156,8 @@ def test_combine_recomputes_the_tables_of_separate_runs(tmp_path):
     rate = 100 * named["expert:global"]["dynamic"]["success"]
     lo, hi = (100 * v for v in named["expert:global"]["dynamic"]["success_ci"])
     table = (tmp_path / "k" / "table.md").read_text()
-    assert "| scenario | reference | expert |" in table
+    assert "| scenario | reference | expert | paper's LDP (reported) |" in table
+    assert table.split("| dynamic | ")[1].split("\n")[0].endswith("| 75.5 |")
     assert f"| dynamic | {100 * a['pure_pursuit']['dynamic']['success']:.1f} " in table
     assert f"{rate:.1f} [{lo:.1f}, {hi:.1f}], SPL" in table
     with pytest.raises(ValueError, match="--names has 1 names for 2 policies"):
