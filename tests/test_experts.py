@@ -56,6 +56,13 @@ def test_evaluate_checks_its_settings_before_any_worker_starts(bad, message, tmp
     assert not out.exists()
 
 
+def test_evaluate_cli_exits_2_with_the_message(capsys):
+    from ldp_hub.experts.evaluate import main
+
+    assert main(["--scenarios=[forest]", "--episodes=1"]) == 2
+    assert "unknown scenario 'forest'" in capsys.readouterr().out
+
+
 def test_expert_is_deterministic_and_within_limits():
     env = make_env("dynamic", "test")
     runs = []

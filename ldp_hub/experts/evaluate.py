@@ -111,7 +111,11 @@ def format_table(rows: list[dict]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     cfg = draccus.parse(EvaluateConfig, args=sys.argv[1:] if argv is None else argv)
-    rows = evaluate(cfg)
+    try:
+        rows = evaluate(cfg)
+    except ValueError as err:
+        print(f"experts.evaluate: {err}")
+        return 2
     print(format_table(rows))
     return 0
 
