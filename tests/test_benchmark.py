@@ -26,7 +26,7 @@ def test_same_seeds_give_the_same_table(tmp_path):
     assert csv_a == (tmp_path / "b" / "episodes.csv").read_text() and csv_a.count("\n") == 4
 
 
-def test_the_paper_row_is_left_out_off_the_test_split(tmp_path):
+def test_the_paper_row_is_only_on_the_test_split(tmp_path):
     benchmark.run(config(tmp_path, split="train", first_seed=100000, episodes=1, gif_seeds=[]))
     assert "paper's LDP" not in (tmp_path / "table.md").read_text()
 
@@ -90,7 +90,7 @@ def test_expert_spec_options_reach_the_expert_and_the_table(tmp_path):
         (dict(episodes=0), "--episodes must be positive"),
         (dict(chunks=4), "--chunks=4 is more than --episodes=3"),
         (dict(policies=["expert:lazy"]), "unknown preference 'lazy'"),
-        (dict(policies=["expert:global@radius=0.3"]), "radius"),
+        (dict(policies=["expert:global@radius=0.3"]), r"unknown MPPI option\(s\) \[.radius.\]"),
     ],
 )
 def test_bad_input_is_refused_before_any_episode(tmp_path, kw, message, monkeypatch):

@@ -44,7 +44,7 @@ def test_unknown_expert_and_preference():
     ({"scenarios": ["forest"]}, "unknown scenario 'forest'"),
     ({"split": "val"}, "unknown split 'val'"),
     ({"episodes": 0}, "--episodes=0"),
-    ({"expert_options": {"radius": 0.3}}, "radius"),
+    ({"expert_options": {"radius": 0.3}}, r"unknown MPPI option\(s\) \[.radius.\]"),
 ])
 def test_evaluate_checks_its_settings_before_any_worker_starts(bad, message, tmp_path, monkeypatch):
     import ldp_hub.experts.evaluate as evaluate_module
