@@ -279,7 +279,7 @@ def write_outputs(cfg: BenchmarkConfig, jobs: list[JobResult], wall_s: float) ->
     tables = []
     for sc in cfg.scenarios:
         rows = {p: summary[p][sc] for p in cfg.policies}
-        reported = paper_row(sc) if cfg.split == "test" else None
+        reported = paper_row(sc, cfg.split)
         tables.append(f"### {sc}\n\n{markdown_table(rows, title='policy')}\n" + (f"{reported}\n" if reported else ""))
     plan_lines = ["| policy | scenario | plan ms (batch, median) | plan ms per env | plans | wall s |", "|---|---|---|---|---|---|"]
     for p in cfg.policies:

@@ -117,7 +117,7 @@ def combine(cfg: CombineConfig) -> dict:
              success_table(summary, scenarios, policies, cfg.names or policies, with_paper), ""]
     for sc in scenarios:
         rows = {p: summary[p][sc] for p in policies if sc in summary[p]}
-        reported = paper_row(sc) if with_paper else None
+        reported = paper_row(sc, split)
         lines += [f"### {sc}", "", markdown_table(rows, title="policy"), *([reported] if reported else []), ""]
     lines += ["### planning time and wall time (over all the runs of a row)", "",
               "| policy | scenario | seeds | plan ms (batch, median) | plan ms per env | wall s | run |", "|---|---|---|---|---|---|---|"]

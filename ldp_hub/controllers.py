@@ -67,7 +67,6 @@ class ExpertController(BatchController):
 
         preference, _, option_text = spec.removeprefix("expert:").partition("@")
         options = _parse_overrides(option_text)
-        self.preference = preference
         self.experts = []
         self._make = lambda: make_expert("mppi", preference, **options)
         self._make()  # validates the preference and the options now

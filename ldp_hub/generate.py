@@ -83,7 +83,7 @@ class GenerateConfig:
     keep: str = "success"  # "success": replace failed attempts; "all": keep attempt 0 with its outcome
     max_attempts: int = 50  # attempts per slot before giving up (keep=success)
     expert: str = "mppi"
-    # options of the expert (MPPIConfig fields), e.g. {arrival_radius: 0.3}; {} generated the shipped dataset
+    # options of the expert (MPPIConfig fields), e.g. {arrival_radius: 0.3} (the shipped checkpoint's data)
     expert_options: dict = field(default_factory=dict)
     resume: bool = False
     overwrite: bool = False

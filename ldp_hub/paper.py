@@ -19,9 +19,10 @@ PAPER_EPISODES = 1000
 PAPER_LABEL = "paper's LDP (reported)"
 
 
-def paper_row(scenario: str) -> str | None:
-    """A row of `metrics.markdown_table` for the paper's LDP in `scenario`, or None."""
-    m = PAPER_LDP.get(scenario)
+def paper_row(scenario: str, split: str) -> str | None:
+    """A row of `metrics.markdown_table` for the paper's LDP in `scenario`; None off the test
+    split (the paper's figures are test results) or for a scenario it does not report."""
+    m = PAPER_LDP.get(scenario) if split == "test" else None
     if m is None:
         return None
     return (f"| {PAPER_LABEL} | {100 * m['success']:.1f} | {100 * m['collision']:.1f} | {100 * m['stuck']:.1f} | "

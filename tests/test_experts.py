@@ -108,7 +108,7 @@ def test_summarize_spl():
 
 def test_arrival_radius_ends_the_slow_approach_to_the_goal():
     """With arrival_radius the cost-to-go ends on arrival, so the expert no longer slows down to
-    arrive at its horizon's end; the default keeps the behaviour that generated the dataset."""
+    arrive at its horizon's end; the default (0) keeps the slow approach of the earlier datasets."""
     env = make_env("static", "test")
     runs = {r: run_episode(env, make_expert("mppi", "global", arrival_radius=r), "static", "global", 0, record=True)
             for r in (0.0, 0.3)}

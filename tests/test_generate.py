@@ -121,7 +121,7 @@ def test_fast_writer_equals_lerobot_add_frame(tmp_path):
 
     staging = tmp_path / "st"
     staging.mkdir()
-    gen.compute_slot((0, "dynamic", "global", 0, "all", 1, ("mppi", {}), str(staging)))
+    gen.compute_slot(gen.slot_job(gen.GenerateConfig(keep="all", max_attempts=1), 0, "dynamic", "global", 0, staging))
     meta, data = gen.load_staged(staging / "slot-0000000.npz")
     roots = {}
     for mode in ("stock", "fast"):

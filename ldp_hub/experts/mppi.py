@@ -65,8 +65,9 @@ class MPPIConfig:
     waypoint: int = GLOBAL_WAYPOINT
     switch_distance: float = GLOBAL_SWITCH_DISTANCE
     # > 0: a rollout's cost-to-go ends (is 0) from the step it comes this close to the goal (the
-    # env's goal tolerance is 0.3 m). 0, the default that generated the shipped dataset: the cost
-    # weighs the distance at the horizon's end, so the expert slows to about 0.1 m/s near the goal.
+    # env's goal tolerance is 0.3 m; 0.3 generated the shipped checkpoint's data). 0, the default
+    # (the datasets before stage 7): the cost weighs the distance at the horizon's end, so the
+    # expert slows to about 0.1 m/s near the goal.
     arrival_radius: float = 0.0
 
 
