@@ -32,7 +32,7 @@ from tqdm import tqdm
 from lerobot_env_ldp import GYM_IDS, SCENARIOS
 from lerobot_env_ldp.sim.scenarios import check_scenario, check_split
 
-from .metrics import EpisodeResult, markdown_table, outcome_of, plan_medians, spl_terms, summarize
+from .metrics import EpisodeResult, markdown_table, outcome_of, plan_medians, plan_ratio_table, spl_terms, summarize
 from .paper import PAPER_NOTE, paper_row
 
 log = logging.getLogger(__name__)
@@ -293,7 +293,12 @@ def write_outputs(cfg: BenchmarkConfig, jobs: list[JobResult], wall_s: float) ->
               + (f" Each (policy, scenario) ran as {cfg.chunks} seed chunks; its wall time runs from the first"
                  " chunk's start to the last one's end." if cfg.chunks > 1 else "")
               + (" " + PAPER_NOTE if cfg.split == "test" else "") + "\n")
-    (out / "table.md").write_text(header + "\n" + "\n".join(tables) + "\n### planning time and wall time\n\n" + "\n".join(plan_lines) + f"\n\nTotal wall time {wall_s:.1f} s.\n")
+    ratio_table, ratios = plan_ratio_table({(p, sc): summary[p][sc] for p in cfg.policies for sc in cfg.scenarios},
+                                           cfg.policies, cfg.scenarios, {p: p for p in cfg.policies})
+    for (p, sc), r in ratios.items():
+        summary[p][sc]["plan_time_ratio_to_first"] = r
+    (out / "table.md").write_text(header + "\n" + "\n".join(tables) + "\n### planning time and wall time\n\n" + "\n".join(plan_lines)
+                                  + (f"\n\n{ratio_table}" if ratio_table else "") + f"\n\nTotal wall time {wall_s:.1f} s.\n")
     with open(out / "episodes.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["policy", "scenario", "seed", "outcome", "time_s", "path_length_m", "shortest_path_length_m", "spl"])

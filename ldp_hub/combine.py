@@ -7,7 +7,8 @@ and planning medians are recomputed over the plans of all the runs of a row. Wit
 --seeds_in_common=true every row keeps only the seeds that all runs played for its scenario
 (a paired comparison on the same episodes). table.md opens with one success table (a row per
 scenario, a column per policy, `--names` giving the columns short names), the form of the
-README's and the model card's result tables.
+README's and the model card's result tables. It closes with each later policy's planning time
+per env in times the first policy's, at the batch sizes both played (metrics.plan_time_ratio).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from pathlib import Path
 
 import draccus
 
-from .metrics import EpisodeResult, markdown_table, plan_medians, summarize
+from .metrics import EpisodeResult, markdown_table, plan_medians, plan_ratio_table, summarize
 from .paper import PAPER_LABEL, PAPER_LDP, PAPER_NOTE, paper_row
 
 
@@ -133,6 +134,11 @@ def combine(cfg: CombineConfig) -> dict:
                 m = summary[p][sc]
                 lines.append(f"| {p} | {sc} | {m['seeds'][0]}..{m['seeds'][1]} | {plan_cell(m, 'plan_ms_median')} | "
                              f"{plan_cell(m, 'plan_ms_per_env_median')} | {fmt(m['wall_s'])} | {m['run']} |")
+    ratio_table, ratios = plan_ratio_table(recorded, policies, scenarios, dict(zip(policies, cfg.names or policies)))
+    for (p, sc), r in ratios.items():
+        summary[p][sc]["plan_time_ratio_to_first"] = r
+    if ratio_table:
+        lines += ["", ratio_table]
     cfg.output_dir.mkdir(parents=True, exist_ok=True)
     (cfg.output_dir / "table.md").write_text("\n".join(lines) + "\n")
     (cfg.output_dir / "results.json").write_text(json.dumps({"runs": cfg.runs, "seeds_in_common": cfg.seeds_in_common,

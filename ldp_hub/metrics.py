@@ -100,3 +100,49 @@ def plan_medians(plan_ms: list[float], plan_batch: list[int]) -> dict:
     return {"plan_ms_median": float(np.median(plan)) if len(plan) else None,
             "plan_ms_per_env_median": float(np.median(plan / batch)) if len(plan) else None,
             "plans": len(plan)}
+
+
+def plan_time_ratio(base_ms: list[float], base_batch: list[int], ms: list[float], batch: list[int],
+                    min_plans: int = 3) -> dict | None:
+    """How many times the base's planning time per env another policy takes, at equal batch sizes.
+
+    A median per env over all plans depends on how often each batch size came up (a wave's batch
+    shrinks as its episodes end, and a small batch costs more per env), and slower policies play
+    more small batches. So the ratio is taken per batch size that both played at least
+    `min_plans` times, and reported as the median (and range) over those sizes. None when no
+    batch size qualifies.
+    """
+    def per_env_by_batch(times, batches):
+        grouped: dict[int, list[float]] = {}
+        for t, b in zip(times, batches):
+            grouped.setdefault(int(b), []).append(t / b)
+        return {b: float(np.median(v)) for b, v in grouped.items() if len(v) >= min_plans}
+
+    base, other = per_env_by_batch(base_ms, base_batch), per_env_by_batch(ms, batch)
+    ratios = [other[b] / base[b] for b in sorted(base.keys() & other.keys())]
+    if not ratios:
+        return None
+    return {"median": float(np.median(ratios)), "low": min(ratios), "high": max(ratios), "batch_sizes": len(ratios)}
+
+
+def plan_ratio_table(plans: dict[tuple[str, str], dict], policies: list[str], scenarios: list[str],
+                     names: dict[str, str]) -> tuple[str, dict]:
+    """Markdown table of plan_time_ratio against the first policy, per later policy and scenario,
+    from {(policy, scenario): {"plan_ms_all": [...], "plan_batch_all": [...]}}; also the ratios
+    {(policy, scenario): ratio}. Empty when fewer than two policies have their plans recorded."""
+    base, ratios = policies[0], {}
+    for p in policies[1:]:
+        for sc in scenarios:
+            a, b = plans.get((base, sc), {}), plans.get((p, sc), {})
+            if "plan_ms_all" in a and "plan_ms_all" in b:
+                r = plan_time_ratio(a["plan_ms_all"], a["plan_batch_all"], b["plan_ms_all"], b["plan_batch_all"])
+                if r is not None:
+                    ratios[(p, sc)] = r
+    if not ratios:
+        return "", ratios
+    lines = [f"### planning time per env, in times {names[base]}'s, at equal batch sizes", "",
+             "| policy | scenario | x (median over batch sizes) | range | batch sizes |", "|---|---|---|---|---|"]
+    lines += [f"| {names[p]} | {sc} | {r['median']:.1f} | {r['low']:.1f}-{r['high']:.1f} | {r['batch_sizes']} |"
+              for (p, sc), r in ratios.items()]
+    return "\n".join(lines) + "\n", ratios
+

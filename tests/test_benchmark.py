@@ -8,7 +8,7 @@ import pytest
 
 from ldp_hub import benchmark
 from ldp_hub.benchmark import BenchmarkConfig
-from ldp_hub.metrics import plan_medians
+from ldp_hub.metrics import plan_medians, plan_time_ratio
 
 
 def config(tmp_path, **kw):
@@ -66,6 +66,11 @@ def test_two_policy_comparison_writes_every_output(tmp_path):
     static = table[table.index("### static"):table.index("### maze")]
     assert static.rstrip().endswith("| paper's LDP (reported) | 95.7 | 1.4 | 2.9 | 23.6 | 0.654* | 1000 |")
     assert "not comparable" in table
+    slow = data["results"]["expert:global"]["static"]
+    fast = data["results"]["pure_pursuit"]["static"]
+    assert slow.get("plan_time_ratio_to_first") == plan_time_ratio(fast["plan_ms_all"], fast["plan_batch_all"],
+                                                               slow["plan_ms_all"], slow["plan_batch_all"])
+    assert "### planning time per env, in times pure_pursuit's, at equal batch sizes" in table
 
 
 def test_expert_spec_options_reach_the_expert_and_the_table(tmp_path):
@@ -160,6 +165,12 @@ def test_combine_recomputes_the_tables_of_separate_runs(tmp_path):
     assert table.split("| dynamic | ")[1].split("\n")[0].endswith("| 75.5 |")
     assert f"| dynamic | {100 * a['pure_pursuit']['dynamic']['success']:.1f} " in table
     assert f"{rate:.1f} [{lo:.1f}, {hi:.1f}], SPL" in table
+    # planning against the first column's, at the batch sizes both played
+    run_a, run_b = (json.loads((tmp_path / r / "results.json").read_text())["results"] for r in ("a", "b"))
+    ratio = plan_time_ratio(run_a["pure_pursuit"]["dynamic"]["plan_ms_all"], run_a["pure_pursuit"]["dynamic"]["plan_batch_all"],
+                            run_b["expert:global"]["dynamic"]["plan_ms_all"], run_b["expert:global"]["dynamic"]["plan_batch_all"])
+    assert ratio is not None and named["expert:global"]["dynamic"]["plan_time_ratio_to_first"] == ratio
+    assert f"| expert | dynamic | {ratio['median']:.1f} |" in table.split("in times reference's, at equal batch sizes")[1]
     with pytest.raises(ValueError, match="--names has 1 names for 2 policies"):
         combine.combine(combine.CombineConfig(runs=[str(tmp_path / "a"), str(tmp_path / "b")],
                                               output_dir=tmp_path / "l", names=["one"]))

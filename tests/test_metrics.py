@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from ldp_hub.metrics import EpisodeResult, bootstrap_mean, markdown_table, spl_terms, summarize, wilson
+from ldp_hub.metrics import (EpisodeResult, bootstrap_mean, markdown_table, plan_ratio_table, plan_time_ratio,
+                             spl_terms, summarize, wilson)
 
 
 def ep(outcome, time=10.0, p=10.0, l=8.0, seed=0):
@@ -55,3 +56,21 @@ def test_markdown_table_has_the_paper_columns():
     table = markdown_table({"LDP": summarize([ep("success"), ep("collision")])})
     assert table.splitlines()[0].startswith("| method | Succ (%) | Coll (%) | Stuck (%) | Time (s) | SPL")
     assert "| LDP | 50.0 [" in table
+
+
+def test_plan_time_ratio_compares_equal_batch_sizes():
+    # base: 5 ms per env at batch 50, 10 ms alone; the slow policy: 16x and 20x that, and most of
+    # its plans alone, so its median per env over all plans (200 ms) would say 20x, not 16-20x
+    base_ms, base_batch = [250.0] * 10 + [10.0] * 3, [50] * 10 + [1] * 3
+    slow_ms, slow_batch = [4000.0] * 3 + [200.0] * 20 + [999.0], [50] * 3 + [1] * 20 + [7]
+    r = plan_time_ratio(base_ms, base_batch, slow_ms, slow_batch)
+    assert r == {"median": 18.0, "low": 16.0, "high": 20.0, "batch_sizes": 2}  # batch 7: base never played it
+    assert plan_time_ratio(base_ms, base_batch, slow_ms[:2], slow_batch[:2]) is None  # 2 plans < min_plans
+    table, ratios = plan_ratio_table({("fast", "static"): {"plan_ms_all": base_ms, "plan_batch_all": base_batch},
+                                      ("slow", "static"): {"plan_ms_all": slow_ms, "plan_batch_all": slow_batch},
+                                      ("expert", "static"): {}},  # no plans recorded: no row
+                                     ["fast", "slow", "expert"], ["static"], {"fast": "F", "slow": "S", "expert": "E"})
+    assert ratios == {("slow", "static"): r}
+    assert "in times F's, at equal batch sizes" in table and "| S | static | 18.0 | 16.0-20.0 | 2 |" in table
+    assert plan_ratio_table({}, ["fast", "slow"], ["static"], {"fast": "F", "slow": "S"}) == ("", {})
+
