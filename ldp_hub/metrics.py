@@ -142,7 +142,8 @@ def plan_ratio_table(plans: dict[tuple[str, str], dict], policies: list[str], sc
         return "", ratios
     lines = [f"### planning time per env, in times {names[base]}'s, at equal batch sizes", "",
              "| policy | scenario | x (median over batch sizes) | range | batch sizes |", "|---|---|---|---|---|"]
-    lines += [f"| {names[p]} | {sc} | {r['median']:.1f} | {r['low']:.1f}-{r['high']:.1f} | {r['batch_sizes']} |"
+    times = lambda x: f"{x:.1f}" if x >= 1 else f"{x:.2g}"  # noqa: E731  (a controller can be 1000x faster)
+    lines += [f"| {names[p]} | {sc} | {times(r['median'])} | {times(r['low'])}-{times(r['high'])} | {r['batch_sizes']} |"
               for (p, sc), r in ratios.items()]
     return "\n".join(lines) + "\n", ratios
 
