@@ -129,7 +129,7 @@ def plan_ratio_table(plans: dict[tuple[str, str], dict], policies: list[str], sc
                      names: dict[str, str]) -> tuple[str, dict]:
     """Markdown table of plan_time_ratio against the first policy, per later policy and scenario,
     from {(policy, scenario): {"plan_ms_all": [...], "plan_batch_all": [...]}}; also the ratios
-    {(policy, scenario): ratio}. Empty when fewer than two policies have their plans recorded."""
+    {(policy, scenario): ratio}. Empty where no ratio can be taken (plans unrecorded, no shared batch size)."""
     base, ratios = policies[0], {}
     for p in policies[1:]:
         for sc in scenarios:
