@@ -125,6 +125,12 @@ def plan_time_ratio(base_ms: list[float], base_batch: list[int], ms: list[float]
     return {"median": float(np.median(ratios)), "low": min(ratios), "high": max(ratios), "batch_sizes": len(ratios)}
 
 
+def format_times(x: float) -> str:
+    """A planning-time ratio as printed: one decimal from 1x up, two significant digits below
+    (a controller can plan 1000x faster than the first policy)."""
+    return f"{x:.1f}" if x >= 1 else f"{x:.2g}"
+
+
 def plan_ratio_table(plans: dict[tuple[str, str], dict], policies: list[str], scenarios: list[str],
                      names: dict[str, str]) -> tuple[str, dict]:
     """Markdown table of plan_time_ratio against the first policy, per later policy and scenario,
@@ -142,7 +148,7 @@ def plan_ratio_table(plans: dict[tuple[str, str], dict], policies: list[str], sc
         return "", ratios
     lines = [f"### planning time per env, in times {names[base]}'s, at equal batch sizes", "",
              "| policy | scenario | x (median over batch sizes) | range | batch sizes |", "|---|---|---|---|---|"]
-    times = lambda x: f"{x:.1f}" if x >= 1 else f"{x:.2g}"  # noqa: E731  (a controller can be 1000x faster)
+    times = format_times
     lines += [f"| {names[p]} | {sc} | {times(r['median'])} | {times(r['low'])}-{times(r['high'])} | {r['batch_sizes']} |"
               for (p, sc), r in ratios.items()]
     return "\n".join(lines) + "\n", ratios

@@ -8,7 +8,7 @@ import pytest
 
 from ldp_hub import benchmark
 from ldp_hub.benchmark import BenchmarkConfig
-from ldp_hub.metrics import plan_medians, plan_time_ratio
+from ldp_hub.metrics import format_times, plan_medians, plan_time_ratio
 
 
 def config(tmp_path, **kw):
@@ -68,8 +68,9 @@ def test_two_policy_comparison_writes_every_output(tmp_path):
     assert "not comparable" in table
     slow = data["results"]["expert:global"]["static"]
     fast = data["results"]["pure_pursuit"]["static"]
-    assert slow.get("plan_time_ratio_to_first") == plan_time_ratio(fast["plan_ms_all"], fast["plan_batch_all"],
-                                                               slow["plan_ms_all"], slow["plan_batch_all"])
+    ratio = plan_time_ratio(fast["plan_ms_all"], fast["plan_batch_all"], slow["plan_ms_all"], slow["plan_batch_all"])
+    assert ratio is not None and slow["plan_time_ratio_to_first"] == ratio
+    assert f"| expert:global | static | {format_times(ratio['median'])} |" in table
     assert "### planning time per env, in times pure_pursuit's, at equal batch sizes" in table
 
 
@@ -170,7 +171,7 @@ def test_combine_recomputes_the_tables_of_separate_runs(tmp_path):
     ratio = plan_time_ratio(run_a["pure_pursuit"]["dynamic"]["plan_ms_all"], run_a["pure_pursuit"]["dynamic"]["plan_batch_all"],
                             run_b["expert:global"]["dynamic"]["plan_ms_all"], run_b["expert:global"]["dynamic"]["plan_batch_all"])
     assert ratio is not None and named["expert:global"]["dynamic"]["plan_time_ratio_to_first"] == ratio
-    assert f"| expert | dynamic | {ratio['median']:.1f} |" in table.split("in times reference's, at equal batch sizes")[1]
+    assert f"| expert | dynamic | {format_times(ratio['median'])} |" in table.split("in times reference's, at equal batch sizes")[1]
     with pytest.raises(ValueError, match="--names has 1 names for 2 policies"):
         combine.combine(combine.CombineConfig(runs=[str(tmp_path / "a"), str(tmp_path / "b")],
                                               output_dir=tmp_path / "l", names=["one"]))

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from ldp_hub.metrics import (EpisodeResult, bootstrap_mean, markdown_table, plan_ratio_table, plan_time_ratio,
+from ldp_hub.metrics import (EpisodeResult, bootstrap_mean, format_times, markdown_table, plan_ratio_table, plan_time_ratio,
                              spl_terms, summarize, wilson)
 
 
@@ -73,4 +73,5 @@ def test_plan_time_ratio_compares_equal_batch_sizes():
     assert ratios == {("slow", "static"): r}
     assert "in times F's, at equal batch sizes" in table and "| S | static | 18.0 | 16.0-20.0 | 2 |" in table
     assert plan_ratio_table({}, ["fast", "slow"], ["static"], {"fast": "F", "slow": "S"}) == ("", {})
+    assert (format_times(16.04), format_times(0.0071234)) == ("16.0", "0.0071")
 
