@@ -95,6 +95,20 @@ def test_choice_takes_the_first_clear_candidate_else_the_latest_first_hit():
     assert choose_candidates(hits).tolist() == [1, 1, 0]
 
 
+def test_progress_choice_takes_the_clear_candidate_that_drives_furthest():
+    t, f = True, False
+    hits = torch.tensor(
+        [
+            [[t, t, t], [f, f, f], [f, f, f]],  # two clear: the further one, 2
+            [[f, t, t], [f, f, t], [t, f, f]],  # none clear: the latest first hit, 1, however slow
+            [[f, f, t], [f, f, t], [t, t, t]],  # tie on the latest hit: the further, 1
+            [[f, f, f], [f, f, f], [t, t, t]],  # equal progress: the lowest index
+        ]
+    )
+    progress = torch.tensor([[3.0, 0.5, 1.0], [2.0, -1.0, 2.5], [0.2, 0.4, 9.0], [1.0, 1.0, 2.0]])
+    assert choose_candidates(hits, progress).tolist() == [2, 1, 1, 0]
+
+
 def test_policy_executes_the_plan_that_avoids_the_wall():
     policy = make_policy(num_candidates=2, n_action_steps=2)
     model = policy.sampling_model
@@ -110,6 +124,17 @@ def test_policy_executes_the_plan_that_avoids_the_wall():
 
     assert chosen(wall_ahead(free_costmap(), 1.05)) == 1  # the wall ahead: backwards
     assert chosen(free_costmap()) == 0
+
+
+def test_progress_is_the_signed_distance_the_checked_steps_drive():
+    policy = make_policy(num_candidates=3, candidate_choice="progress")
+    model = policy.sampling_model
+    plans = torch.zeros(1, 3, 8, 2)
+    plans[0, 0, :, 0] = 1.0  # 0.6 m/s
+    plans[0, 1, :, 0] = -1.0  # -0.6 m/s
+    plans[0, 2, 0, 0] = 1.0  # then normalised 0 = 0 m/s; step 0 (before the current one) is not checked
+    # 7 checked steps of 0.4 s from the current one (n_obs_steps - 1 = 1).
+    torch.testing.assert_close(model.plan_progress(plans), torch.tensor([[1.68, -1.68, 0.0]]))
 
 
 def test_check_reads_the_env_sensors_costmap_layout():
@@ -131,9 +156,12 @@ def test_check_reads_the_env_sensors_costmap_layout():
     assert hits[2].any()  # a full left turn (1 m radius) sweeps its front corner past x = 1.05
 
 
-def test_candidates_are_sampled_only_where_the_first_plan_fails():
+@pytest.mark.parametrize("choice", ["first", "progress"])
+def test_candidates_are_sampled_only_where_the_first_plan_fails(choice):
     k, b = 4, 3
-    policy = make_policy(num_candidates=k, sampler="DDIM", num_inference_steps=2, n_action_steps=2)
+    policy = make_policy(
+        num_candidates=k, candidate_choice=choice, sampler="DDIM", num_inference_steps=2, n_action_steps=2
+    )
     model = policy.sampling_model
     batch = obs_batch(b)  # random levels: a quarter of the pixels are obstacles, every plan fails
     batch[COSTMAP_KEY][0] = 1.0  # env 0 sees free space: its first plan passes
@@ -147,12 +175,15 @@ def test_candidates_are_sampled_only_where_the_first_plan_fails():
     assert chosen.shape == (b, 2, 2) and torch.isfinite(chosen).all() and chosen.abs().max() <= 1.0
     # Both guidance branches per step: first B plans, then K - 1 more for envs 1 and 2 only.
     assert calls == [2 * b] * 2 + [2 * 2 * (k - 1)] * 2
-    # The same choice as sampling all K candidates at once and taking the first that passes.
+    # The same choice as sampling all K candidates at once and choosing among them, except that
+    # a first plan that passes is kept (env 0) whichever the rule.
     cond = model.global_conditioning(batch).repeat_interleave(k, dim=0)
     every = model.conditional_sample(cond, noise=noise).unflatten(0, (b, k))
     checker = model.candidate_checker()
     hits = model.plan_hits(every, checker.obstacle_map(batch[COSTMAP_KEY][:, -1]), checker)
-    expected = every[torch.arange(b), choose_candidates(hits)][:, 1:3]
+    progress = model.plan_progress(every) if choice == "progress" else None
+    index = torch.where(hits[:, 0].any(dim=-1), choose_candidates(hits, progress), 0)
+    expected = every[torch.arange(b), index][:, 1:3]
     torch.testing.assert_close(chosen, expected)
     assert not hits[0, 0].any()
 
@@ -165,6 +196,7 @@ def test_candidates_are_sampled_only_where_the_first_plan_fails():
         ({"num_candidates": 4, "wheelbase": 0.0}, "wheelbase=0.0 must be > 0"),
         ({"num_candidates": 4, "action_low": (0.6, 0.785)}, "must be (speed, steering) pairs with low < high"),
         ({"num_candidates": 4, "use_costmap": False}, "it needs use_costmap=true"),
+        ({"num_candidates": 4, "candidate_choice": "best"}, "candidate_choice='best' is not one of ['first', 'progress']"),
     ],
 )
 def test_candidate_config_refuses_bad_values(overrides, message):
@@ -175,7 +207,18 @@ def test_candidate_config_refuses_bad_values(overrides, message):
 
 def test_default_is_the_papers_single_sample():
     c = make_config()
-    assert c.num_candidates == 1
+    assert c.num_candidates == 1 and c.candidate_choice == "first"
     assert c.candidate_steps == 7
     assert np.allclose(c.action_low, (-0.6, -0.785)) and np.allclose(c.action_high, (0.6, 0.785))
     assert COSTMAP_KEY in c.required_inputs()
+
+
+def test_model_card_says_which_candidate_is_executed():
+    from lerobot_policy_ldp.model_card import candidates_text
+
+    assert candidates_text(make_config()).startswith("off: the one sample is executed")
+    first = candidates_text(make_config(num_candidates=8))
+    assert first == "8 sampled per plan; the first whose footprint roll-out stays off the costmap's obstacles for 7 steps is executed"
+    progress = candidates_text(make_config(num_candidates=16, candidate_choice="progress"))
+    assert progress.startswith("16 sampled per plan; the first plan is executed if its footprint")
+    assert progress.endswith("else the clear candidate that drives furthest")

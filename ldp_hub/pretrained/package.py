@@ -36,6 +36,7 @@ class PackageConfig:
 INFERENCE_FIELDS = (
     "n_action_steps", "sampler", "num_inference_steps", "guidance_scale", "sample_scale", "ddim_eta",
     "num_candidates", "candidate_check_steps", "candidate_margin", "candidate_substeps",
+    "candidate_choice",
 )
 
 

@@ -10,6 +10,12 @@ that do not drive into what the laser sees. When none stays clear, the one whose
 contact comes latest is taken. A larger sample scale beta (`sample_scale=2`) spreads the
 candidates, so that more of them differ from a first plan that fails.
 
+The first clear candidate is biased towards slow plans: a plan that sweeps less ground is
+less often hit. `candidate_choice="progress"` keeps a first plan that passes, and otherwise
+takes, among the clear candidates (else among those whose first contact comes latest), the one
+that drives furthest forward over the checked steps (the sum of its speeds times the control
+period; reversing counts negative).
+
 Only the robot's observation is used (its costmap, its own kinematic model): no simulator
 state. Pedestrians are checked where the scan saw them, not where they will be.
 """
@@ -102,11 +108,14 @@ class FootprintChecker:
         return occ.any(dim=-1)
 
 
-def choose_candidates(hits: Tensor) -> Tensor:
-    """(B,) index of the candidate to execute from (B, K, S) hits: the first one without a hit,
-    else the one whose first hit comes latest (ties: the lowest index)."""
+def choose_candidates(hits: Tensor, progress: Tensor | None = None) -> Tensor:
+    """(B,) index of the candidate to execute from (B, K, S) hits: among the candidates without a
+    hit, else among those whose first hit comes latest, the first one, or with (B, K) `progress`
+    the one with the most progress (ties: the lowest index)."""
     b, k, s = hits.shape
     step = torch.arange(s, device=hits.device).expand_as(hits)
     first_hit = torch.where(hits, step, torch.full_like(step, s)).min(dim=-1).values  # (B, K); s = clear
-    # argmax returns the first maximal index.
-    return first_hit.argmax(dim=-1)
+    if progress is None:
+        return first_hit.argmax(dim=-1)  # argmax returns the first maximal index
+    latest = first_hit == first_hit.max(dim=-1, keepdim=True).values
+    return torch.where(latest, progress, torch.full_like(progress, -math.inf)).argmax(dim=-1)

@@ -28,6 +28,7 @@ UNET_PRESETS: dict[str, tuple[int, ...]] = {
 COSTMAP_ENCODERS = ("small_cnn", "resnet18")
 SAMPLERS = ("DDPM", "DDIM")
 PREDICTION_TYPES = ("epsilon", "sample")
+CANDIDATE_CHOICES = ("first", "progress")
 
 
 @PreTrainedConfig.register_subclass("ldp")
@@ -142,6 +143,9 @@ class LdpConfig(PreTrainedConfig):
     # pixel) rejected so many plans in clutter that success fell: 57% against 78% at 0.0 (static, seeds 0-99).
     candidate_margin: float = 0.0
     candidate_substeps: int = 2  # Euler sub-steps per control period in the roll-out
+    # Which clear candidate when the first plan fails: "first" (a rejection sample from the model's
+    # distribution) or "progress" (the one that drives furthest: the first clear one favours slow plans).
+    candidate_choice: str = "first"
     control_period: float = 0.4
     robot_length: float = 1.0
     robot_width: float = 0.7
@@ -289,6 +293,8 @@ class LdpConfig(PreTrainedConfig):
                 f"candidate_margin={self.candidate_margin} must be >= 0 and candidate_substeps="
                 f"{self.candidate_substeps} >= 1."
             )
+        if self.candidate_choice not in CANDIDATE_CHOICES:
+            e.append(f"candidate_choice={self.candidate_choice!r} is not one of {list(CANDIDATE_CHOICES)}.")
         if len(self.action_low) != 2 or len(self.action_high) != 2 or any(
             lo >= hi for lo, hi in zip(self.action_low, self.action_high, strict=False)
         ):

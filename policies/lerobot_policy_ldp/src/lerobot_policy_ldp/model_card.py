@@ -9,6 +9,7 @@ from huggingface_hub import ModelCard, ModelCardData
 from lerobot.__version__ import __version__ as LEROBOT_VERSION
 
 if TYPE_CHECKING:
+    from .configuration_ldp import LdpConfig
     from .modeling_ldp import LdpPolicy
 
 CODE_URL = "https://github.com/WenhaoYu1998/LDP"  # the original implementation
@@ -90,6 +91,17 @@ policy = LdpPolicy.from_pretrained("{{ repo_id or "<this repo>" }}")
 """
 
 
+def candidates_text(c: LdpConfig) -> str:
+    """The card's row on candidate plans."""
+    if c.num_candidates == 1:
+        return "off: the one sample is executed, as in the paper (`num_candidates` > 1 checks several)"
+    clear = f"footprint roll-out stays off the costmap's obstacles for {c.candidate_steps} steps"
+    if c.candidate_choice == "progress":
+        return (f"{c.num_candidates} sampled per plan; the first plan is executed if its {clear}, else the "
+                "clear candidate that drives furthest")
+    return f"{c.num_candidates} sampled per plan; the first whose {clear} is executed"
+
+
 def make_model_card(
     policy: LdpPolicy, dataset_repo_id: str, license: str | None, tags: list[str] | None, cfg=None, dataset_meta=None
 ) -> ModelCard:
@@ -148,12 +160,7 @@ def make_model_card(
             if c.use_ema
             else "off"
         ),
-        candidates=(
-            f"{c.num_candidates} sampled per plan; the first whose footprint roll-out stays off the costmap's "
-            f"obstacles for {c.candidate_steps} steps is executed"
-            if c.num_candidates > 1
-            else "off: the one sample is executed, as in the paper (`num_candidates` > 1 checks several)"
-        ),
+        candidates=candidates_text(c),
         lerobot_version=LEROBOT_VERSION,
         **context,
     )

@@ -408,8 +408,9 @@ class LdpModel(nn.Module):
         ).unflatten(0, (-1, k - 1))
         plans = torch.cat([first[redo, None], rest], dim=1)
         hits = torch.cat([first_hits[redo], self.plan_hits(rest, obstacles[redo], checker)], dim=1)
+        progress = self.plan_progress(plans) if self.config.candidate_choice == "progress" else None
         out = first.clone()
-        out[redo] = plans[torch.arange(len(redo), device=plans.device), choose_candidates(hits)]
+        out[redo] = plans[torch.arange(len(redo), device=plans.device), choose_candidates(hits, progress)]
         return out
 
     def candidate_checker(self) -> FootprintChecker:
@@ -420,18 +421,25 @@ class LdpModel(nn.Module):
         return FootprintChecker(size, c.costmap_extent, c.robot_length, c.robot_width, c.wheelbase,
                                 c.control_period, c.candidate_substeps, c.candidate_margin)
 
-    def plan_hits(self, plans: Tensor, obstacles: Tensor, checker: FootprintChecker) -> Tensor:
-        """(B, K, S) footprint hits of (B, K, T, A) normalised plans over the checked steps, on
-        (B, H, W) obstacle maps."""
+    def checked_actions(self, plans: Tensor) -> Tensor:
+        """(B, K, S, A) physical actions of (B, K, T, A) normalised plans over the checked steps."""
         c = self.config
         start = c.n_obs_steps - 1
         steps = plans[:, :, start : start + c.candidate_steps]
         low = torch.as_tensor(c.action_low, dtype=plans.dtype, device=plans.device)
         high = torch.as_tensor(c.action_high, dtype=plans.dtype, device=plans.device)
-        physical = low + (steps + 1) / 2 * (high - low)  # inverse of the min-max normalisation
+        return low + (steps + 1) / 2 * (high - low)  # inverse of the min-max normalisation
+
+    def plan_hits(self, plans: Tensor, obstacles: Tensor, checker: FootprintChecker) -> Tensor:
+        """(B, K, S) footprint hits of (B, K, T, A) normalised plans over the checked steps, on
+        (B, H, W) obstacle maps."""
         b, k = plans.shape[:2]
-        poses = checker.poses(physical.flatten(0, 1)).unflatten(0, (b, k))
+        poses = checker.poses(self.checked_actions(plans).flatten(0, 1)).unflatten(0, (b, k))
         return checker.hits(obstacles, poses)
+
+    def plan_progress(self, plans: Tensor) -> Tensor:
+        """(B, K) signed metres driven over the checked steps (reversing counts negative)."""
+        return self.checked_actions(plans)[..., 0].sum(dim=-1) * self.config.control_period
 
     # ----- training -----
     def compute_loss(self, batch: dict[str, Tensor], reduction: str = "mean") -> Tensor:
