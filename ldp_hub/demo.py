@@ -1,8 +1,9 @@
 """`ldp-hub demo`: the whole pipeline on embedded defaults (local files, no network, no GPU).
 
 1. generates a small two-preference expert dataset (static, dynamic, maze) with its card;
-2. evaluates the shipped pretrained LDP (fast sampler), the global expert and the reference
-   controller on all four scenarios with the benchmark harness (same seeds for all);
+2. evaluates the shipped pretrained LDP (fast sampler; and with candidate plans, a departure
+   from the paper), the global expert and the reference controller on all four scenarios with
+   the benchmark harness (same seeds for all);
 3. writes a report (Markdown: the table, the bar charts, the trajectory overlays and a GIF
    per scenario) and prints its path.
 Without a shipped checkpoint (a source checkout before training) the LDP row is skipped and
@@ -22,7 +23,7 @@ import draccus
 from lerobot_env_ldp import SCENARIOS
 
 from .benchmark import BenchmarkConfig, run as run_benchmark
-from .pretrained import PRETRAINED_LDP, pretrained_spec
+from .pretrained import CANDIDATE_PLANS, PRETRAINED_LDP, pretrained_spec
 
 log = logging.getLogger(__name__)
 
@@ -34,8 +35,20 @@ class DemoConfig:
     dataset_episodes: int = 2  # per (scenario, preference) of the small dataset
     workers: int = 2
     scenarios: list[str] = field(default_factory=lambda: list(SCENARIOS))
+    with_candidates: bool = True  # the shipped LDP also with candidate plans (a departure from the paper)
     with_expert: bool = True
     with_reference: bool = True
+
+
+def policies_text(has_ldp: bool, with_candidates: bool) -> str:
+    if not has_ldp:
+        return ("**No shipped LDP checkpoint was found in ldp_hub/pretrained/ldp: its row is missing.** "
+                "Policies: the global-preference MPPI expert and the reference controller.")
+    ldp = "the shipped pretrained LDP (fast sampler)"
+    if with_candidates:
+        setting = ";".join(f"{k}={v}" for k, v in CANDIDATE_PLANS.items())
+        ldp += f", the same with candidate plans (`{setting}`, a departure from the paper)"
+    return f"Policies: {ldp}, the global-preference MPPI expert and the reference controller."
 
 
 def main(argv: list[str]) -> int:
@@ -58,6 +71,8 @@ def main(argv: list[str]) -> int:
     has_ldp = (PRETRAINED_LDP / "config.json").exists()
     if has_ldp:
         policies.append(pretrained_spec(fast=True))
+        if cfg.with_candidates:
+            policies.append(pretrained_spec(fast=True, candidates=True))
     if cfg.with_expert:
         policies.append("expert:global")
     if cfg.with_reference:
@@ -85,10 +100,7 @@ def main(argv: list[str]) -> int:
         "",
         "## Evaluation",
         "",
-        ("Policies: the shipped pretrained LDP (fast sampler), the global-preference MPPI expert and the "
-         "reference controller." if has_ldp else
-         "**No shipped LDP checkpoint was found in ldp_hub/pretrained/ldp: its row is missing.** "
-         "Policies: the global-preference MPPI expert and the reference controller."),
+        policies_text(has_ldp, cfg.with_candidates),
         "",
         table.replace("### ", "### scenario: "),
         "",

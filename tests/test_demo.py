@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from ldp_hub import demo
-from ldp_hub.pretrained import PRETRAINED_LDP
+from ldp_hub.pretrained import PRETRAINED_LDP, pretrained_spec
 
 
 @pytest.mark.slow
@@ -18,6 +18,7 @@ def test_demo_runs_end_to_end(tmp_path, capsys):
     assert "### scenario: static" in report and "### scenario: zigzag" in report
     assert "| expert:global |" in report
     if (PRETRAINED_LDP / "config.json").exists():
-        assert str(PRETRAINED_LDP) in report
+        assert f"| {pretrained_spec(fast=True)} |" in report
+        assert f"| {pretrained_spec(fast=True, candidates=True)} |" in report
     for name in ("bar_success.png", "overlay_static.png", "gif_expert_global_zigzag_0.gif"):
         assert (out / "benchmark" / name).exists()

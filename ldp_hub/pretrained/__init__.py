@@ -11,9 +11,15 @@ HUB_ID = "ldp-hub/ldp-nav"
 # The fast sampler setting of the benchmark (DDIM, few steps, guided). The shipped config
 # plans anew at every step (n_action_steps=1), with either sampler.
 FAST_SAMPLER = {"sampler": "DDIM", "num_inference_steps": 5}
+# Candidate plans, a departure from the paper and off in the shipped config: the setting chosen on
+# train-split seeds (README, Results).
+CANDIDATE_PLANS = {"num_candidates": 16, "sample_scale": 2.0, "candidate_choice": "progress"}
 
 
-def pretrained_spec(fast: bool = True) -> str:
-    """A benchmark policy spec for the shipped checkpoint, with the fast sampler or DDPM-100."""
-    overrides = FAST_SAMPLER if fast else {"sampler": "DDPM", "num_inference_steps": 100}
+def pretrained_spec(fast: bool = True, candidates: bool = False) -> str:
+    """A benchmark policy spec for the shipped checkpoint, with the fast sampler or DDPM-100, and
+    with or without candidate plans."""
+    overrides = dict(FAST_SAMPLER if fast else {"sampler": "DDPM", "num_inference_steps": 100})
+    if candidates:
+        overrides.update(CANDIDATE_PLANS)
     return f"{PRETRAINED_LDP}@" + ";".join(f"{k}={v}" for k, v in overrides.items())

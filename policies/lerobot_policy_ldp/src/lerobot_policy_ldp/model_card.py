@@ -81,7 +81,7 @@ lerobot-eval --policy.path={{ repo_id or "<this repo>" }} --env.type=ldp --env.t
 # a faster sampler at evaluation, independent of training:
 #   --policy.sampler=DDIM --policy.num_inference_steps=5 --policy.guidance_scale=1.5
 # replanning every Ta steps: --policy.n_action_steps=4 is the paper's setting
-# candidate plans checked against the costmap (a departure): --policy.num_candidates=8 --policy.sample_scale=2
+# candidate plans checked against the costmap (a departure): --policy.num_candidates=16 --policy.sample_scale=2 --policy.candidate_choice=progress
 ```
 
 ```python
