@@ -93,6 +93,8 @@ def combine(cfg: CombineConfig) -> dict:
     policies = list(dict.fromkeys(p for p, _ in episodes))
     if cfg.names and len(cfg.names) != len(policies):
         raise ValueError(f"--names has {len(cfg.names)} names for {len(policies)} policies {policies}")
+    # Plans are not recorded per seed: the planning table gives the seeds that the runs played.
+    played = {key: (min(r.seed for r in res), max(r.seed for r in res)) for key, res in episodes.items()}
     if cfg.seeds_in_common:
         for sc in scenarios:
             common = set.intersection(*({r.seed for r in res} for (p, s), res in episodes.items() if s == sc))
@@ -120,7 +122,7 @@ def combine(cfg: CombineConfig) -> dict:
         rows = {p: summary[p][sc] for p in policies if sc in summary[p]}
         reported = paper_row(sc, split)
         lines += [f"### {sc}", "", markdown_table(rows, title="policy"), *([reported] if reported else []), ""]
-    lines += ["### planning time and wall time (over all the runs of a row)", "",
+    lines += ["### planning time and wall time (over all the runs of a row, on all the seeds they played)", "",
               "| policy | scenario | seeds | plan ms (batch, median) | plan ms per env | wall s | run |", "|---|---|---|---|---|---|---|"]
     fmt = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
 
@@ -132,7 +134,8 @@ def combine(cfg: CombineConfig) -> dict:
         for sc in scenarios:
             if sc in summary[p]:
                 m = summary[p][sc]
-                lines.append(f"| {p} | {sc} | {m['seeds'][0]}..{m['seeds'][1]} | {plan_cell(m, 'plan_ms_median')} | "
+                first, last = played[(p, sc)]
+                lines.append(f"| {p} | {sc} | {first}..{last} | {plan_cell(m, 'plan_ms_median')} | "
                              f"{plan_cell(m, 'plan_ms_per_env_median')} | {fmt(m['wall_s'])} | {m['run']} |")
     ratio_table, ratios = plan_ratio_table(recorded, policies, scenarios, dict(zip(policies, cfg.names or policies)))
     for (p, sc), r in ratios.items():

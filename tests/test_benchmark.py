@@ -156,6 +156,8 @@ def test_combine_recomputes_the_tables_of_separate_runs(tmp_path):
     paired = combine.combine(combine.CombineConfig(runs=[str(tmp_path / "a"), str(tmp_path / "b")],
                                                    output_dir=tmp_path / "d", seeds_in_common=True))
     assert paired["pure_pursuit"]["dynamic"]["episodes"] == 2 and paired["pure_pursuit"]["dynamic"]["seeds"] == [0, 1]
+    # its planning times are the whole run's, and the table says which seeds that run played
+    assert "| pure_pursuit | dynamic | 0..2 |" in (tmp_path / "d" / "table.md").read_text()
     assert "| expert:global |" in (tmp_path / "c" / "table.md").read_text()
     named = combine.combine(combine.CombineConfig(runs=[str(tmp_path / "a"), str(tmp_path / "b")],
                                                   output_dir=tmp_path / "k", names=["reference", "expert"]))
