@@ -148,8 +148,7 @@ def plan_ratio_table(plans: dict[tuple[str, str], dict], policies: list[str], sc
         return "", ratios
     lines = [f"### planning time per env, in times {names[base]}'s, at equal batch sizes", "",
              "| policy | scenario | x (median over batch sizes) | range | batch sizes |", "|---|---|---|---|---|"]
-    times = format_times
-    lines += [f"| {names[p]} | {sc} | {times(r['median'])} | {times(r['low'])}-{times(r['high'])} | {r['batch_sizes']} |"
+    lines += [f"| {names[p]} | {sc} | {format_times(r['median'])} | {format_times(r['low'])}-{format_times(r['high'])} | "
+              f"{r['batch_sizes']} |"
               for (p, sc), r in ratios.items()]
     return "\n".join(lines) + "\n", ratios
-

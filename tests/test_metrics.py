@@ -74,4 +74,3 @@ def test_plan_time_ratio_compares_equal_batch_sizes():
     assert "in times F's, at equal batch sizes" in table and "| S | static | 18.0 | 16.0-20.0 | 2 |" in table
     assert plan_ratio_table({}, ["fast", "slow"], ["static"], {"fast": "F", "slow": "S"}) == ("", {})
     assert (format_times(16.04), format_times(0.0071234)) == ("16.0", "0.0071")
-

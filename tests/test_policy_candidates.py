@@ -183,6 +183,8 @@ def test_candidates_are_sampled_only_where_the_first_plan_fails(choice):
     hits = model.plan_hits(every, checker.obstacle_map(batch[COSTMAP_KEY][:, -1]), checker)
     progress = model.plan_progress(every) if choice == "progress" else None
     index = torch.where(hits[:, 0].any(dim=-1), choose_candidates(hits, progress), 0)
+    if choice == "progress":  # the rule matters here: it picks other candidates than the first rule
+        assert (index[1:] != choose_candidates(hits)[1:]).any()
     expected = every[torch.arange(b), index][:, 1:3]
     torch.testing.assert_close(chosen, expected)
     assert not hits[0, 0].any()

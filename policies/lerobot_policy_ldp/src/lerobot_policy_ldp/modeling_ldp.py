@@ -383,11 +383,12 @@ class LdpModel(nn.Module):
 
     # ----- candidate plans (num_candidates > 1) -----
     def sample_candidates(self, cond: Tensor, costmap: Tensor, noise=None, generator=None, **kw) -> Tensor:
-        """(B, T, A): the first of K candidate plans per env that passes the footprint check.
+        """(B, T, A): per env, the first plan if it passes the footprint check, else the candidate
+        that `candidate_choice` picks among K (candidates.choose_candidates).
 
         One plan per env is sampled first; the other K - 1 only for the envs whose first plan
-        fails. As the first passing candidate is taken, this is the choice among K plans sampled
-        at once, at a fraction of the cost where most first plans pass (open space).
+        fails. With "first" this is the choice among K plans sampled at once, at a fraction of
+        the cost where most first plans pass (open space).
         """
         k, b = self.config.num_candidates, cond.shape[0]
         noise = None if noise is None else noise.unflatten(0, (b, k))
