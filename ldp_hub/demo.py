@@ -23,7 +23,7 @@ import draccus
 from lerobot_env_ldp import SCENARIOS
 
 from .benchmark import BenchmarkConfig, run as run_benchmark
-from .pretrained import CANDIDATE_PLANS, PRETRAINED_LDP, pretrained_spec
+from .pretrained import CANDIDATE_PLANS, PRETRAINED_LDP, overrides_text, pretrained_spec
 
 log = logging.getLogger(__name__)
 
@@ -46,8 +46,7 @@ def policies_text(has_ldp: bool, with_candidates: bool) -> str:
                 "Policies: the global-preference MPPI expert and the reference controller.")
     ldp = "the shipped pretrained LDP (fast sampler)"
     if with_candidates:
-        setting = ";".join(f"{k}={v}" for k, v in CANDIDATE_PLANS.items())
-        ldp += f", the same with candidate plans (`{setting}`, a departure from the paper)"
+        ldp += f", the same with candidate plans (`{overrides_text(CANDIDATE_PLANS)}`, a departure from the paper)"
     return f"Policies: {ldp}, the global-preference MPPI expert and the reference controller."
 
 

@@ -22,4 +22,9 @@ def pretrained_spec(fast: bool = True, candidates: bool = False) -> str:
     overrides = dict(FAST_SAMPLER if fast else {"sampler": "DDPM", "num_inference_steps": 100})
     if candidates:
         overrides.update(CANDIDATE_PLANS)
-    return f"{PRETRAINED_LDP}@" + ";".join(f"{k}={v}" for k, v in overrides.items())
+    return f"{PRETRAINED_LDP}@" + overrides_text(overrides)
+
+
+def overrides_text(overrides: dict) -> str:
+    """Config overrides as a benchmark spec writes them after its "@": key=value;key=value."""
+    return ";".join(f"{k}={v}" for k, v in overrides.items())
