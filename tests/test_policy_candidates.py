@@ -190,6 +190,42 @@ def test_candidates_are_sampled_only_where_the_first_plan_fails(choice):
     assert not hits[0, 0].any()
 
 
+def test_retry_rounds_stop_for_the_envs_that_found_a_clear_plan(monkeypatch):
+    k, b = 4, 3
+    policy = make_policy(
+        num_candidates=k, candidate_rounds=[2, k], sampler="DDIM", num_inference_steps=2, n_action_steps=2
+    )
+    model = policy.sampling_model
+    batch = obs_batch(b)
+    noise = torch.randn(b * k, 8, 2, generator=torch.Generator().manual_seed(2))
+    t, f = True, False
+    # Per call of the check: env 0's first plan passes; env 1's second plan passes (round 1);
+    # env 2 finds none in either round, its first contact latest on its third plan.
+    scripted = iter([
+        torch.tensor([[[f, f]], [[t, t]], [[t, t]]]),
+        torch.tensor([[[f, f]], [[t, t]]]),
+        torch.tensor([[[f, t], [t, t]]]),
+    ])
+    monkeypatch.setattr(model, "plan_hits", lambda plans, obstacles, checker: next(scripted))
+    calls = []
+    hook = model.unet.register_forward_hook(lambda m, i, o: calls.append(i[0].shape[0]))
+    try:
+        chosen = policy.predict_action_chunk(batch, noise=noise)
+    finally:
+        hook.remove()
+    # Both guidance branches per step: 3 first plans, 1 more for envs 1 and 2, 2 more for env 2.
+    assert calls == [2 * 3] * 2 + [2 * 2] * 2 + [2 * 2] * 2
+    cond = model.global_conditioning(batch).repeat_interleave(k, dim=0)
+    every = model.conditional_sample(cond, noise=noise).unflatten(0, (b, k))
+    expected = every[torch.arange(b), torch.tensor([0, 1, 2])][:, 1:3]
+    torch.testing.assert_close(chosen, expected)
+
+
+def test_one_round_is_the_default():
+    assert make_config(num_candidates=16).candidate_totals == [16]
+    assert make_config(num_candidates=16, candidate_rounds=[4, 16]).candidate_totals == [4, 16]
+
+
 @pytest.mark.parametrize(
     "overrides, message",
     [
@@ -199,6 +235,10 @@ def test_candidates_are_sampled_only_where_the_first_plan_fails(choice):
         ({"num_candidates": 4, "action_low": (0.6, 0.785)}, "must be (speed, steering) pairs with low < high"),
         ({"num_candidates": 4, "use_costmap": False}, "it needs use_costmap=true"),
         ({"num_candidates": 4, "candidate_choice": "best"}, "candidate_choice='best' is not one of ['first', 'progress']"),
+        ({"num_candidates": 4, "candidate_rounds": [2, 3]}, "candidate_rounds=[2, 3] must be increasing plan counts"),
+        ({"num_candidates": 4, "candidate_rounds": [3, 2, 4]}, "up to num_candidates=4"),
+        ({"num_candidates": 4, "candidate_rounds": [1, 4]}, "from >= 2"),
+        ({"candidate_rounds": [4]}, "candidate_rounds=[4] must be"),
     ],
 )
 def test_candidate_config_refuses_bad_values(overrides, message):
@@ -224,3 +264,5 @@ def test_model_card_says_which_candidate_is_executed():
     progress = candidates_text(make_config(num_candidates=16, candidate_choice="progress"))
     assert progress.startswith("16 sampled per plan; the first plan is executed if its footprint")
     assert progress.endswith("else the clear candidate that drives furthest")
+    rounds = candidates_text(make_config(num_candidates=16, candidate_rounds=[4, 16], candidate_choice="progress"))
+    assert rounds.startswith("16 sampled per plan (in rounds, up to 4, 16 plans in all, until a round brings a clear one);")

@@ -146,6 +146,11 @@ class LdpConfig(PreTrainedConfig):
     # Which clear candidate when the first plan fails: "first" (a rejection sample from the model's
     # distribution) or "progress" (the one that drives furthest: the first clear one favours slow plans).
     candidate_choice: str = "first"
+    # Plans sampled in all by the end of each retry round, for the envs whose plans so far all
+    # fail the check: [4, 16] samples 3 more where the first plan fails and 12 more only where
+    # none of those 4 is clear; the choice is made among the plans sampled so far. None: [K],
+    # the K - 1 extra plans in one round.
+    candidate_rounds: list[int] | None = None
     control_period: float = 0.4
     robot_length: float = 1.0
     robot_width: float = 0.7
@@ -256,6 +261,15 @@ class LdpConfig(PreTrainedConfig):
             e.append(f"num_candidates={self.num_candidates} must be >= 1 (1: the paper's single sample).")
         if self.num_candidates > 1:
             e.extend(self._candidate_errors())
+        rounds = self.candidate_rounds
+        if rounds is not None and (
+            not rounds or rounds[-1] != self.num_candidates or rounds[0] < 2
+            or any(b <= a for a, b in zip(rounds, rounds[1:]))
+        ):
+            e.append(
+                f"candidate_rounds={rounds} must be increasing plan counts from >= 2 up to "
+                f"num_candidates={self.num_candidates} (for example [4, 16] with num_candidates=16)."
+            )
         if self.clip_sample_range <= 0:
             e.append(f"clip_sample_range={self.clip_sample_range} must be > 0.")
         if not self.ddim_eta >= 0:
@@ -305,6 +319,11 @@ class LdpConfig(PreTrainedConfig):
         if not self.use_costmap:
             e.append("num_candidates > 1 checks the plans against the costmap: it needs use_costmap=true.")
         return e
+
+    @property
+    def candidate_totals(self) -> list[int]:
+        """Plans sampled in all by the end of each retry round (candidate_rounds, else [K])."""
+        return list(self.candidate_rounds or [self.num_candidates])
 
     @property
     def candidate_steps(self) -> int:

@@ -96,10 +96,14 @@ def candidates_text(c: LdpConfig) -> str:
     if c.num_candidates == 1:
         return "off: the one sample is executed, as in the paper (`num_candidates` > 1 checks several)"
     clear = f"footprint roll-out stays off the costmap's obstacles for {c.candidate_steps} steps"
+    rounds = ""
+    if len(c.candidate_totals) > 1:
+        rounds = (f" (in rounds, up to {', '.join(map(str, c.candidate_totals))} plans in all, until a round "
+                  "brings a clear one)")
     if c.candidate_choice == "progress":
-        return (f"{c.num_candidates} sampled per plan; the first plan is executed if its {clear}, else the "
-                "clear candidate that drives furthest")
-    return f"{c.num_candidates} sampled per plan; the first whose {clear} is executed"
+        return (f"{c.num_candidates} sampled per plan{rounds}; the first plan is executed if its {clear}, else "
+                "the clear candidate that drives furthest")
+    return f"{c.num_candidates} sampled per plan{rounds}; the first whose {clear} is executed"
 
 
 def make_model_card(

@@ -384,34 +384,47 @@ class LdpModel(nn.Module):
     # ----- candidate plans (num_candidates > 1) -----
     def sample_candidates(self, cond: Tensor, costmap: Tensor, noise=None, generator=None, **kw) -> Tensor:
         """(B, T, A): per env, the first plan if it passes the footprint check, else the candidate
-        that `candidate_choice` picks among K (candidates.choose_candidates).
+        that `candidate_choice` picks (candidates.choose_candidates) among the plans sampled by
+        the end of the first retry round (config.candidate_totals) that yields a clear one, or
+        among all K.
 
-        One plan per env is sampled first; the other K - 1 only for the envs whose first plan
-        fails. With "first" this is the choice among K plans sampled at once, at a fraction of
-        the cost where most first plans pass (open space).
+        One plan per env is sampled first; more only for the envs whose plans so far all fail.
+        With one round and "first" this is the choice among K plans sampled at once, at a
+        fraction of the cost where most first plans pass (open space).
         """
-        k, b = self.config.num_candidates, cond.shape[0]
+        c = self.config
+        k, b = c.num_candidates, cond.shape[0]
         noise = None if noise is None else noise.unflatten(0, (b, k))
         checker = self.candidate_checker()
         obstacles = checker.obstacle_map(costmap)
         first = self.conditional_sample(cond, noise=None if noise is None else noise[:, 0], generator=generator, **kw)
         first_hits = self.plan_hits(first[:, None], obstacles, checker)  # (B, 1, S)
-        redo = first_hits.any(dim=-1)[:, 0].nonzero().flatten()
-        if redo.numel() == 0:
-            return first
-        if isinstance(generator, list):  # each env's extra candidates come from its own generator
-            generator = [generator[i] for i in redo.tolist() for _ in range(k - 1)]
-        rest = self.conditional_sample(
-            cond[redo].repeat_interleave(k - 1, dim=0),
-            noise=None if noise is None else noise[redo, 1:].flatten(0, 1),
-            generator=generator,
-            **kw,
-        ).unflatten(0, (-1, k - 1))
-        plans = torch.cat([first[redo, None], rest], dim=1)
-        hits = torch.cat([first_hits[redo], self.plan_hits(rest, obstacles[redo], checker)], dim=1)
-        progress = self.plan_progress(plans) if self.config.candidate_choice == "progress" else None
+        plans = first.new_zeros((b, k) + tuple(first.shape[1:]))  # filled in order, round by round
+        hits = first_hits.new_ones((b, k, first_hits.shape[-1]))
+        plans[:, 0], hits[:, :1] = first, first_hits
         out = first.clone()
-        out[redo] = plans[torch.arange(len(redo), device=plans.device), choose_candidates(hits, progress)]
+        redo = first_hits.any(dim=-1)[:, 0].nonzero().flatten()
+        sampled = 1
+        for total in c.candidate_totals:
+            if redo.numel() == 0:
+                break
+            extra = total - sampled
+            gen = generator  # each env's extra candidates come from its own generator
+            if isinstance(generator, list):
+                gen = [generator[i] for i in redo.tolist() for _ in range(extra)]
+            rest = self.conditional_sample(
+                cond[redo].repeat_interleave(extra, dim=0),
+                noise=None if noise is None else noise[redo, sampled:total].flatten(0, 1),
+                generator=gen,
+                **kw,
+            ).unflatten(0, (-1, extra))
+            plans[redo, sampled:total] = rest
+            hits[redo, sampled:total] = self.plan_hits(rest, obstacles[redo], checker)
+            sampled = total
+            these, these_hits = plans[redo, :total], hits[redo, :total]
+            progress = self.plan_progress(these) if c.candidate_choice == "progress" else None
+            out[redo] = these[torch.arange(len(redo), device=plans.device), choose_candidates(these_hits, progress)]
+            redo = redo[these_hits.any(dim=-1).all(dim=-1)]  # none clear yet: another round
         return out
 
     def candidate_checker(self) -> FootprintChecker:
