@@ -156,6 +156,16 @@ def test_check_reads_the_env_sensors_costmap_layout():
     assert hits[2].any()  # a full left turn (1 m radius) sweeps its front corner past x = 1.05
 
 
+def plan_counting_unet_calls(policy, batch, noise):
+    """The chosen action chunk and the batch size of every U-Net call that planned it."""
+    calls = []
+    hook = policy.sampling_model.unet.register_forward_hook(lambda m, i, o: calls.append(i[0].shape[0]))
+    try:
+        return policy.predict_action_chunk(batch, noise=noise), calls
+    finally:
+        hook.remove()
+
+
 @pytest.mark.parametrize("choice", ["first", "progress"])
 def test_candidates_are_sampled_only_where_the_first_plan_fails(choice):
     k, b = 4, 3
@@ -166,12 +176,7 @@ def test_candidates_are_sampled_only_where_the_first_plan_fails(choice):
     batch = obs_batch(b)  # random levels: a quarter of the pixels are obstacles, every plan fails
     batch[COSTMAP_KEY][0] = 1.0  # env 0 sees free space: its first plan passes
     noise = torch.randn(b * k, 8, 2, generator=torch.Generator().manual_seed(1))
-    calls = []
-    hook = model.unet.register_forward_hook(lambda m, i, o: calls.append(i[0].shape[0]))
-    try:
-        chosen = policy.predict_action_chunk(batch, noise=noise)
-    finally:
-        hook.remove()
+    chosen, calls = plan_counting_unet_calls(policy, batch, noise)
     assert chosen.shape == (b, 2, 2) and torch.isfinite(chosen).all() and chosen.abs().max() <= 1.0
     # Both guidance branches per step: first B plans, then K - 1 more for envs 1 and 2 only.
     assert calls == [2 * b] * 2 + [2 * 2 * (k - 1)] * 2
@@ -207,12 +212,7 @@ def test_retry_rounds_stop_for_the_envs_that_found_a_clear_plan(monkeypatch):
         torch.tensor([[[f, t], [t, t]]]),
     ])
     monkeypatch.setattr(model, "plan_hits", lambda plans, obstacles, checker: next(scripted))
-    calls = []
-    hook = model.unet.register_forward_hook(lambda m, i, o: calls.append(i[0].shape[0]))
-    try:
-        chosen = policy.predict_action_chunk(batch, noise=noise)
-    finally:
-        hook.remove()
+    chosen, calls = plan_counting_unet_calls(policy, batch, noise)
     # Both guidance branches per step: 3 first plans, 1 more for envs 1 and 2, 2 more for env 2.
     assert calls == [2 * 3] * 2 + [2 * 2] * 2 + [2 * 2] * 2
     cond = model.global_conditioning(batch).repeat_interleave(k, dim=0)
