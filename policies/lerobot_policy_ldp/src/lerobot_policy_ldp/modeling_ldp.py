@@ -399,11 +399,13 @@ class LdpModel(nn.Module):
         obstacles = checker.obstacle_map(costmap)
         first = self.conditional_sample(cond, noise=None if noise is None else noise[:, 0], generator=generator, **kw)
         first_hits = self.plan_hits(first[:, None], obstacles, checker)  # (B, 1, S)
+        redo = first_hits.any(dim=-1)[:, 0].nonzero().flatten()
+        if redo.numel() == 0:  # the common case in open space: no buffers, no copy
+            return first
         plans = first.new_zeros((b, k) + tuple(first.shape[1:]))  # filled in order, round by round
         hits = first_hits.new_ones((b, k, first_hits.shape[-1]))
         plans[:, 0], hits[:, :1] = first, first_hits
         out = first.clone()
-        redo = first_hits.any(dim=-1)[:, 0].nonzero().flatten()
         sampled = 1
         for total in c.candidate_totals:
             if redo.numel() == 0:
