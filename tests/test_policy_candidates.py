@@ -221,6 +221,29 @@ def test_retry_rounds_stop_for_the_envs_that_found_a_clear_plan(monkeypatch):
     torch.testing.assert_close(chosen, expected)
 
 
+def test_min_progress_resamples_a_clear_first_plan_that_barely_moves():
+    k, b = 4, 2
+    kwargs = dict(num_candidates=k, candidate_choice="progress", sampler="DDIM", num_inference_steps=2, n_action_steps=2)
+    model = make_policy(**kwargs).sampling_model
+    batch = obs_batch(b)
+    batch[COSTMAP_KEY][:] = 1.0  # free space: every plan passes the footprint check
+    noise = torch.randn(b * k, 8, 2, generator=torch.Generator().manual_seed(3))
+    cond = model.global_conditioning(batch).repeat_interleave(k, dim=0)
+    every = model.conditional_sample(cond, noise=noise).unflatten(0, (b, k))
+    progress = model.plan_progress(every)  # (B, K) metres
+    slow = int(progress[:, 0].argmin())
+    assert progress[slow, 0] < progress[1 - slow, 0]
+    # A threshold between the two first plans: only the slower one is resampled.
+    threshold = float(progress[:, 0].mean())
+    policy = make_policy(**kwargs, candidate_min_progress=threshold)
+    policy.sampling_model.load_state_dict(model.state_dict())
+    chosen, calls = plan_counting_unet_calls(policy, batch, noise)
+    assert calls == [2 * b] * 2 + [2 * (k - 1)] * 2
+    index = torch.zeros(b, dtype=torch.long)
+    index[slow] = progress[slow].argmax()  # the clear candidate that drives furthest, maybe the first
+    torch.testing.assert_close(chosen, every[torch.arange(b), index][:, 1:3])
+
+
 def test_one_round_is_the_default():
     assert make_config(num_candidates=16).candidate_totals == [16]
     assert make_config(num_candidates=16, candidate_rounds=[4, 16]).candidate_totals == [4, 16]
@@ -239,6 +262,11 @@ def test_one_round_is_the_default():
         ({"num_candidates": 4, "candidate_rounds": [3, 2, 4]}, "up to num_candidates=4"),
         ({"num_candidates": 4, "candidate_rounds": [1, 4]}, "from >= 2"),
         ({"candidate_rounds": [4]}, "candidate_rounds=[4] must be"),
+        ({"num_candidates": 4, "candidate_min_progress": 0.3}, "needs candidate_choice='progress' (got 'first')"),
+        (
+            {"num_candidates": 4, "candidate_choice": "progress", "candidate_min_progress": float("nan")},
+            "candidate_min_progress=nan must be a finite number of metres",
+        ),
     ],
 )
 def test_candidate_config_refuses_bad_values(overrides, message):
@@ -266,3 +294,5 @@ def test_model_card_says_which_candidate_is_executed():
     assert progress.endswith("else the clear candidate that drives furthest")
     rounds = candidates_text(make_config(num_candidates=16, candidate_rounds=[4, 16], candidate_choice="progress"))
     assert rounds.startswith("16 sampled per plan (in rounds, up to 4, 16 plans in all, until a round brings a clear one);")
+    slow = candidates_text(make_config(num_candidates=16, candidate_choice="progress", candidate_min_progress=0.3))
+    assert "stays off the costmap's obstacles for 7 steps and it drives at least 0.3 m, else the clear" in slow

@@ -14,7 +14,9 @@ The first clear candidate is biased towards slow plans: a plan that sweeps less 
 less often hit. `candidate_choice="progress"` keeps a first plan that passes, and otherwise
 takes, among the clear candidates (else among those whose first contact comes latest), the one
 that drives furthest forward over the checked steps (the sum of its speeds times the control
-period; reversing counts negative).
+period; reversing counts negative). With `candidate_min_progress`, a first plan that passes but
+drives less than that is resampled as well: in narrow gaps the model's first plans often stay
+clear by barely moving, and the robot dithers there until the episode times out.
 
 Only the robot's observation is used (its costmap, its own kinematic model): no simulator
 state. Pedestrians are checked where the scan saw them, not where they will be.

@@ -13,6 +13,7 @@ Classifier-free guidance (the paper's omega and beta) is trained through conditi
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field
 
 from lerobot.configs import NormalizationMode, PreTrainedConfig
@@ -151,6 +152,11 @@ class LdpConfig(PreTrainedConfig):
     # none of those 4 is clear; the choice is made among the plans sampled so far. None: [K],
     # the K - 1 extra plans in one round.
     candidate_rounds: list[int] | None = None
+    # With "progress": a first plan that passes the check but drives less than this many metres
+    # over the checked steps is resampled too, and kept only if no clear candidate drives further
+    # (None: only failing first plans are). It targets the dithering in narrow gaps, where the
+    # model's first plans stay clear by barely moving.
+    candidate_min_progress: float | None = None
     control_period: float = 0.4
     robot_length: float = 1.0
     robot_width: float = 0.7
@@ -309,6 +315,13 @@ class LdpConfig(PreTrainedConfig):
             )
         if self.candidate_choice not in CANDIDATE_CHOICES:
             e.append(f"candidate_choice={self.candidate_choice!r} is not one of {list(CANDIDATE_CHOICES)}.")
+        if self.candidate_min_progress is not None and (
+            self.candidate_choice != "progress" or not math.isfinite(self.candidate_min_progress)
+        ):
+            e.append(
+                f"candidate_min_progress={self.candidate_min_progress} must be a finite number of metres and "
+                f"needs candidate_choice='progress' (got {self.candidate_choice!r})."
+            )
         if len(self.action_low) != 2 or len(self.action_high) != 2 or any(
             lo >= hi for lo, hi in zip(self.action_low, self.action_high, strict=False)
         ):

@@ -101,8 +101,9 @@ def candidates_text(c: LdpConfig) -> str:
         rounds = (f" (in rounds, up to {', '.join(map(str, c.candidate_totals))} plans in all, until a round "
                   "brings a clear one)")
     if c.candidate_choice == "progress":
-        return (f"{c.num_candidates} sampled per plan{rounds}; the first plan is executed if its {clear}, else "
-                "the clear candidate that drives furthest")
+        enough = "" if c.candidate_min_progress is None else f" and it drives at least {c.candidate_min_progress:g} m"
+        return (f"{c.num_candidates} sampled per plan{rounds}; the first plan is executed if its {clear}{enough}, "
+                "else the clear candidate that drives furthest")
     return f"{c.num_candidates} sampled per plan{rounds}; the first whose {clear} is executed"
 
 

@@ -383,10 +383,11 @@ class LdpModel(nn.Module):
 
     # ----- candidate plans (num_candidates > 1) -----
     def sample_candidates(self, cond: Tensor, costmap: Tensor, noise=None, generator=None, **kw) -> Tensor:
-        """(B, T, A): per env, the first plan if it passes the footprint check, else the candidate
-        that `candidate_choice` picks (candidates.choose_candidates) among the plans sampled by
-        the end of the first retry round (config.candidate_totals) that yields a clear one, or
-        among all K.
+        """(B, T, A): per env, the first plan if it is accepted (plans_accepted: it passes the
+        footprint check, and drives candidate_min_progress if set), else the candidate that
+        `candidate_choice` picks (candidates.choose_candidates) among the plans sampled by the end
+        of the first retry round (config.candidate_totals) that yields an accepted one, or among
+        all K.
 
         One plan per env is sampled first; more only for the envs whose plans so far all fail.
         With one round and "first" this is the choice among K plans sampled at once, at a
@@ -399,7 +400,7 @@ class LdpModel(nn.Module):
         obstacles = checker.obstacle_map(costmap)
         first = self.conditional_sample(cond, noise=None if noise is None else noise[:, 0], generator=generator, **kw)
         first_hits = self.plan_hits(first[:, None], obstacles, checker)  # (B, 1, S)
-        redo = first_hits.any(dim=-1)[:, 0].nonzero().flatten()
+        redo = (~self.plans_accepted(first[:, None], first_hits))[:, 0].nonzero().flatten()
         if redo.numel() == 0:  # the common case in open space: no buffers, no copy
             return first
         plans = first.new_zeros((b, k) + tuple(first.shape[1:]))  # filled in order, round by round
@@ -426,8 +427,16 @@ class LdpModel(nn.Module):
             these, these_hits = plans[redo, :total], hits[redo, :total]
             progress = self.plan_progress(these) if c.candidate_choice == "progress" else None
             out[redo] = these[torch.arange(len(redo), device=plans.device), choose_candidates(these_hits, progress)]
-            redo = redo[these_hits.any(dim=-1).all(dim=-1)]  # none clear yet: another round
+            redo = redo[~self.plans_accepted(these, these_hits).any(dim=-1)]  # none accepted yet: another round
         return out
+
+    def plans_accepted(self, plans: Tensor, hits: Tensor) -> Tensor:
+        """(B, K) whether each of (B, K, T, A) plans ends the search: clear over the checked steps
+        ((B, K, S) `hits`) and, with candidate_min_progress, driving at least that far."""
+        ok = ~hits.any(dim=-1)
+        if self.config.candidate_min_progress is not None:
+            ok &= self.plan_progress(plans) >= self.config.candidate_min_progress
+        return ok
 
     def candidate_checker(self) -> FootprintChecker:
         """The footprint check the config describes (built per plan: it is a few small tensors, and
