@@ -400,7 +400,8 @@ class LdpModel(nn.Module):
         obstacles = checker.obstacle_map(costmap)
         first = self.conditional_sample(cond, noise=None if noise is None else noise[:, 0], generator=generator, **kw)
         first_hits = self.plan_hits(first[:, None], obstacles, checker)  # (B, 1, S)
-        redo = (~self.plans_accepted(first[:, None], first_hits))[:, 0].nonzero().flatten()
+        first_progress = self.plan_progress(first[:, None]) if c.candidate_min_progress is not None else None
+        redo = (~self.plans_accepted(first_hits, first_progress))[:, 0].nonzero().flatten()
         if redo.numel() == 0:  # the common case in open space: no buffers, no copy
             return first
         plans = first.new_zeros((b, k) + tuple(first.shape[1:]))  # filled in order, round by round
@@ -427,15 +428,16 @@ class LdpModel(nn.Module):
             these, these_hits = plans[redo, :total], hits[redo, :total]
             progress = self.plan_progress(these) if c.candidate_choice == "progress" else None
             out[redo] = these[torch.arange(len(redo), device=plans.device), choose_candidates(these_hits, progress)]
-            redo = redo[~self.plans_accepted(these, these_hits).any(dim=-1)]  # none accepted yet: another round
+            redo = redo[~self.plans_accepted(these_hits, progress).any(dim=-1)]  # none accepted yet: another round
         return out
 
-    def plans_accepted(self, plans: Tensor, hits: Tensor) -> Tensor:
-        """(B, K) whether each of (B, K, T, A) plans ends the search: clear over the checked steps
-        ((B, K, S) `hits`) and, with candidate_min_progress, driving at least that far."""
+    def plans_accepted(self, hits: Tensor, progress: Tensor | None) -> Tensor:
+        """(B, K) whether each plan ends the search: clear over the checked steps ((B, K, S) `hits`)
+        and, with candidate_min_progress, driving at least that far ((B, K) `progress`, plan_progress,
+        which the progress rule has computed already)."""
         ok = ~hits.any(dim=-1)
         if self.config.candidate_min_progress is not None:
-            ok &= self.plan_progress(plans) >= self.config.candidate_min_progress
+            ok &= progress >= self.config.candidate_min_progress
         return ok
 
     def candidate_checker(self) -> FootprintChecker:
