@@ -296,3 +296,6 @@ def test_model_card_says_which_candidate_is_executed():
     assert rounds.startswith("16 sampled per plan (in rounds, up to 4, 16 plans in all, until a round brings a clear one);")
     slow = candidates_text(make_config(num_candidates=16, candidate_choice="progress", candidate_min_progress=0.3))
     assert "stays off the costmap's obstacles for 7 steps and it drives at least 0.3 m, else the clear" in slow
+    slow_rounds = candidates_text(make_config(num_candidates=16, candidate_rounds=[4, 16], candidate_choice="progress",
+                                              candidate_min_progress=0.3))
+    assert "until a round brings a clear one that drives that far);" in slow_rounds

@@ -96,12 +96,13 @@ def candidates_text(c: LdpConfig) -> str:
     if c.num_candidates == 1:
         return "off: the one sample is executed, as in the paper (`num_candidates` > 1 checks several)"
     clear = f"footprint roll-out stays off the costmap's obstacles for {c.candidate_steps} steps"
+    far = c.candidate_choice == "progress" and c.candidate_min_progress is not None
     rounds = ""
     if len(c.candidate_totals) > 1:
         rounds = (f" (in rounds, up to {', '.join(map(str, c.candidate_totals))} plans in all, until a round "
-                  "brings a clear one)")
+                  f"brings a clear one{' that drives that far' if far else ''})")
     if c.candidate_choice == "progress":
-        enough = "" if c.candidate_min_progress is None else f" and it drives at least {c.candidate_min_progress:g} m"
+        enough = f" and it drives at least {c.candidate_min_progress:g} m" if far else ""
         return (f"{c.num_candidates} sampled per plan{rounds}; the first plan is executed if its {clear}{enough}, "
                 "else the clear candidate that drives furthest")
     return f"{c.num_candidates} sampled per plan{rounds}; the first whose {clear} is executed"
