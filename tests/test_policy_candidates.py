@@ -156,6 +156,18 @@ def test_check_reads_the_env_sensors_costmap_layout():
     assert hits[2].any()  # a full left turn (1 m radius) sweeps its front corner past x = 1.05
 
 
+def test_policy_robot_and_costmap_fields_match_the_envs_defaults():
+    """The check's robot and window fields repeat lerobot_env_ldp's defaults (the policy package
+    does not depend on the env's); this keeps the two copies equal."""
+    from lerobot_env_ldp.sim.params import SimParams
+
+    p, c = SimParams(), make_config(num_candidates=4)
+    assert (c.robot_length, c.robot_width, c.wheelbase) == (p.robot_length, p.robot_width, p.wheelbase)
+    assert (c.control_period, c.costmap_extent) == (p.dt, p.costmap_extent)
+    assert tuple(c.action_low) == (-p.max_speed, -p.max_steering)
+    assert tuple(c.action_high) == (p.max_speed, p.max_steering)
+
+
 def plan_counting_unet_calls(policy, batch, noise):
     """The chosen action chunk and the batch size of every U-Net call that planned it."""
     calls = []

@@ -12,7 +12,7 @@ HUB_ID = "ldp-hub/ldp-nav"
 # plans anew at every step (n_action_steps=1), with either sampler.
 FAST_SAMPLER = {"sampler": "DDIM", "num_inference_steps": 5}
 # Candidate plans, a departure from the paper and off in the shipped config: the setting chosen on
-# train-split seeds (README, Results).
+# train-split seeds (docs/results.md, Candidate plans).
 CANDIDATE_PLANS = {"num_candidates": 16, "sample_scale": 2.0, "candidate_choice": "progress"}
 
 
