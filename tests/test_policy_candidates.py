@@ -158,7 +158,7 @@ def test_check_reads_the_env_sensors_costmap_layout():
 
 def test_policy_robot_and_costmap_fields_match_the_envs_defaults():
     """The check's robot and window fields repeat lerobot_env_ldp's defaults (the policy package
-    does not depend on the env's); this keeps the two copies equal."""
+    does not depend on the env package); this keeps the two copies equal."""
     from lerobot_env_ldp.sim.params import SimParams
 
     p, c = SimParams(), make_config(num_candidates=4)
