@@ -115,3 +115,68 @@ def test_lerobot_train_with_periodic_eval_then_lerobot_eval(tmp_path):
     assert overall["n_episodes"] == 2
     assert 0.0 <= overall["pc_success"] <= 100.0
     assert all(isinstance(r, float) for r in info["per_task"][0]["metrics"]["sum_rewards"])
+
+
+@pytest.mark.slow
+def test_a_stock_lerobot_policy_trains_on_the_dataset_and_runs_in_the_benchmark(tmp_path):
+    """The journey for any LeRobot policy: lerobot-train --policy.type=diffusion on an LDP dataset
+    (the costmap as its camera, environment_state as its env state), then ldp-hub benchmark on
+    that checkpoint, which loads it through LeRobot's factory and its saved processors."""
+    env = _env(tmp_path)
+    root = tmp_path / "dataset"
+    build_ldp_dataset_in_subprocess(root, env, repo_id=REPO_ID, n_episodes=2, steps=12, scenario="static", seed=1)
+    out = tmp_path / "train"
+    _run(
+        [
+            str(BIN / "lerobot-train"),
+            f"--dataset.repo_id={REPO_ID}",
+            f"--dataset.root={root}",
+            "--policy.type=diffusion",
+            "--policy.n_obs_steps=2",
+            "--policy.horizon=8",
+            "--policy.n_action_steps=4",
+            # offline: no ImageNet weights to download; small dims keep the test short
+            "--policy.pretrained_backbone_weights=null",
+            "--policy.use_group_norm=true",
+            "--policy.down_dims=[32,64]",
+            "--policy.diffusion_step_embed_dim=32",
+            "--policy.num_inference_steps=2",
+            "--policy.device=cpu",
+            "--policy.push_to_hub=false",
+            "--env.type=ldp",
+            "--env.task=static",
+            "--env_eval_freq=0",
+            "--steps=2",
+            "--save_freq=2",
+            "--batch_size=4",
+            "--num_workers=0",
+            "--seed=0",
+            f"--output_dir={out}",
+        ],
+        env,
+        timeout=300,
+    )
+    ckpt = out / "checkpoints" / "last" / "pretrained_model"
+    assert json.loads((ckpt / "config.json").read_text())["type"] == "diffusion"
+
+    bench = tmp_path / "bench"
+    _run(
+        [
+            str(BIN / "ldp-hub"),
+            "benchmark",
+            f"--policies=[{ckpt}]",
+            "--scenarios=[static]",
+            "--episodes=2",
+            "--batch_size=2",
+            "--gif_seeds=[]",
+            f"--output_dir={bench}",
+        ],
+        env,
+        timeout=300,
+    )
+    data = json.loads((bench / "results.json").read_text())
+    row = data["results"][str(ckpt)]["static"]
+    assert row["episodes"] == 2 and row["plans"] > 0
+    assert abs(row["success"] + row["collision"] + row["stuck"] - 1.0) < 1e-9
+    assert row["settings"]["type"] == "diffusion" and row["settings"]["num_inference_steps"] == 2
+    assert f"| {ckpt} |" in (bench / "table.md").read_text()
