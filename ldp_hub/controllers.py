@@ -108,6 +108,28 @@ def _parse_overrides(text: str) -> dict:
     return out
 
 
+def _checkpoint_type(folder: str) -> str:
+    """The policy type in a checkpoint folder's config.json; a clear error where there is none."""
+    import json
+
+    config = Path(folder) / "config.json"
+    try:
+        policy_type = json.loads(config.read_text())["type"]
+    except FileNotFoundError:
+        raise ValueError(f"{folder!r} is a folder without config.json: not a LeRobot checkpoint (pretrained_model) folder") from None
+    except (json.JSONDecodeError, KeyError, TypeError) as err:
+        raise ValueError(f"{config} is not a LeRobot policy config (JSON with a 'type'): {type(err).__name__}: {err}") from None
+    return str(policy_type)
+
+
+def _check_policy_type(path: str, policy_type: str, known: list[str]) -> None:
+    if policy_type not in known:
+        raise ValueError(
+            f"policy type {policy_type!r} of {path!r} is not available: is its plugin installed? LeRobot "
+            f"imports plugins from installed packages named lerobot_policy_<name>; registered types: {known}"
+        )
+
+
 def weights_fingerprint(policy) -> str:
     """sha256 (first 16 hex digits) of a policy's weights: tells runs of one label apart when
     the checkpoint behind a path was replaced between them."""
@@ -135,13 +157,15 @@ class LeRobotController(BatchController):
         register_third_party_plugins()
         path, _, override_text = spec.partition("@")
         overrides = _parse_overrides(override_text)
+        if Path(path).is_dir():
+            _check_policy_type(path, _checkpoint_type(path), sorted(PreTrainedConfig.get_known_choices()))
         try:
             cfg = PreTrainedConfig.from_pretrained(path)
         except Exception as err:  # noqa: BLE001 - lerobot/hf raise many kinds
-            raise ValueError(
-                f"cannot load a LeRobot policy from {path!r}: not a checkpoint folder, and not a Hub id "
-                f"that resolves offline or online ({type(err).__name__}: {err})"
-            ) from err
+            what = (f"cannot load the policy config of the checkpoint folder {path!r}" if Path(path).is_dir() else
+                    f"cannot load a LeRobot policy from {path!r}: not a checkpoint folder, and not a Hub id that "
+                    "resolves offline or online")
+            raise ValueError(f"{what} ({type(err).__name__}: {err})") from err
         for k, v in overrides.items():
             if not hasattr(cfg, k):
                 raise ValueError(f"policy {cfg.type!r} has no config field {k!r} (from spec {spec!r})")

@@ -106,6 +106,24 @@ def test_bad_input_is_refused_before_any_episode(tmp_path, kw, message, monkeypa
     assert not (tmp_path / "table.md").exists()
 
 
+@pytest.mark.parametrize(
+    "config_json, message",
+    [
+        ({"type": "nav_transformer"}, r"policy type 'nav_transformer' of .* is not available: is its plugin installed\?"),
+        (None, "a folder without config.json: not a LeRobot checkpoint"),
+        ("{not json", "is not a LeRobot policy config"),
+    ],
+)
+def test_a_checkpoint_folder_of_an_unknown_type_or_without_config_is_refused(tmp_path, config_json, message):
+    folder = tmp_path / "ckpt"
+    folder.mkdir()
+    if config_json is not None:
+        (folder / "config.json").write_text(config_json if isinstance(config_json, str) else json.dumps(config_json))
+    with pytest.raises(ValueError, match=message):
+        benchmark.run(config(tmp_path / "out", policies=[str(folder)]))
+    assert not (tmp_path / "out" / "table.md").exists()
+
+
 def test_cli_exit_code_on_bad_input(tmp_path, capsys):
     assert benchmark.main(["--scenarios=[forest]", f"--output_dir={tmp_path}"]) == 2
     assert "unknown scenario" in capsys.readouterr().out
