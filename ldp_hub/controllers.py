@@ -13,6 +13,7 @@ A policy spec (the benchmark's --policies entries) names one of:
 from __future__ import annotations
 
 import ast
+import json
 import time
 from pathlib import Path
 
@@ -108,10 +109,9 @@ def _parse_overrides(text: str) -> dict:
     return out
 
 
-def _checkpoint_type(folder: str) -> str:
-    """The policy type in a checkpoint folder's config.json; a clear error where there is none."""
-    import json
-
+def check_checkpoint_folder(folder: str, known_types: list[str]) -> None:
+    """A clear error for a folder that is no LeRobot checkpoint, or whose policy type no
+    installed plugin registers (LeRobot's own message would call it "not registered")."""
     config = Path(folder) / "config.json"
     try:
         policy_type = json.loads(config.read_text())["type"]
@@ -119,14 +119,10 @@ def _checkpoint_type(folder: str) -> str:
         raise ValueError(f"{folder!r} is a folder without config.json: not a LeRobot checkpoint (pretrained_model) folder") from None
     except (json.JSONDecodeError, KeyError, TypeError) as err:
         raise ValueError(f"{config} is not a LeRobot policy config (JSON with a 'type'): {type(err).__name__}: {err}") from None
-    return str(policy_type)
-
-
-def _check_policy_type(path: str, policy_type: str, known: list[str]) -> None:
-    if policy_type not in known:
+    if policy_type not in known_types:
         raise ValueError(
-            f"policy type {policy_type!r} of {path!r} is not available: is its plugin installed? LeRobot "
-            f"imports plugins from installed packages named lerobot_policy_<name>; registered types: {known}"
+            f"policy type {policy_type!r} of {folder!r} is not available: is its plugin installed? LeRobot "
+            f"imports plugins from installed packages named lerobot_policy_<name>; registered types: {known_types}"
         )
 
 
@@ -158,7 +154,7 @@ class LeRobotController(BatchController):
         path, _, override_text = spec.partition("@")
         overrides = _parse_overrides(override_text)
         if Path(path).is_dir():
-            _check_policy_type(path, _checkpoint_type(path), sorted(PreTrainedConfig.get_known_choices()))
+            check_checkpoint_folder(path, sorted(PreTrainedConfig.get_known_choices()))
         try:
             cfg = PreTrainedConfig.from_pretrained(path)
         except Exception as err:  # noqa: BLE001 - lerobot/hf raise many kinds
