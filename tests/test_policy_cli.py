@@ -1,5 +1,6 @@
-"""`lerobot-train --policy.type=ldp` with periodic evaluation, then `lerobot-eval` on its checkpoint,
-through the real console scripts, on a small LDP dataset (fps 2.5) built here."""
+"""The console scripts: `lerobot-train --policy.type=ldp` with periodic evaluation, then `lerobot-eval`
+on its checkpoint, on a small LDP dataset (fps 2.5) built here; a stock LeRobot policy trained and
+benchmarked; lerobot-eval on the shipped checkpoint."""
 
 from __future__ import annotations
 
@@ -180,3 +181,31 @@ def test_a_stock_lerobot_policy_trains_on_the_dataset_and_runs_in_the_benchmark(
     assert abs(row["success"] + row["collision"] + row["stuck"] - 1.0) < 1e-9
     assert row["settings"]["type"] == "diffusion" and row["settings"]["num_inference_steps"] == 2
     assert f"| {ckpt} |" in (bench / "table.md").read_text()
+
+
+@pytest.mark.slow
+def test_lerobot_eval_runs_the_shipped_folder(tmp_path):
+    """`lerobot-eval --policy.path=ldp_hub/pretrained/ldp` (a fast sampler and short episodes keep it brief)."""
+    from ldp_hub.pretrained import PRETRAINED_LDP
+
+    out = tmp_path / "eval"
+    _run(
+        [
+            str(BIN / "lerobot-eval"),
+            f"--policy.path={PRETRAINED_LDP}",
+            "--env.type=ldp",
+            "--env.task=maze",
+            "--env.episode_length=5",
+            "--eval.n_episodes=2",
+            "--eval.batch_size=2",
+            "--policy.device=cpu",
+            "--policy.sampler=DDIM",
+            "--policy.num_inference_steps=2",
+            "--seed=0",
+            f"--output_dir={out}",
+        ],
+        _env(tmp_path),
+        timeout=300,
+    )
+    overall = json.loads((out / "eval_info.json").read_text())["overall"]
+    assert overall["n_episodes"] == 2 and 0.0 <= overall["pc_success"] <= 100.0

@@ -1,14 +1,9 @@
-"""The shipped pretrained LDP: loads from its folder and by Hub id, plans finite, in-limit actions,
-and runs under lerobot-eval."""
+"""The shipped pretrained LDP: loads from its folder and by Hub id, plans finite, in-limit actions
+(test_policy_cli runs it under lerobot-eval)."""
 
 from __future__ import annotations
 
-import json
-import os
 import shutil
-import subprocess
-import sys
-from pathlib import Path
 
 import gymnasium as gym
 import lerobot_env_ldp  # noqa: F401  (registers the gym ids)
@@ -72,19 +67,3 @@ def test_loads_by_hub_id_from_the_hub_cache_offline(tmp_path, monkeypatch):
     local = LdpPolicy.from_pretrained(PRETRAINED_LDP)
     for a, b in zip(policy.state_dict().values(), local.state_dict().values()):
         assert torch.equal(a, b)
-
-
-@pytest.mark.slow
-def test_lerobot_eval_runs_the_shipped_folder(tmp_path):
-    """`lerobot-eval --policy.path=ldp_hub/pretrained/ldp` through the console script (a fast
-    sampler and short episodes keep it brief)."""
-    env = dict(os.environ, HF_HUB_OFFLINE="1", HF_HOME=str(tmp_path / "hf"), OMP_NUM_THREADS="1", WANDB_MODE="disabled")
-    out = tmp_path / "eval"
-    args = [str(Path(sys.executable).parent / "lerobot-eval"), f"--policy.path={PRETRAINED_LDP}", "--env.type=ldp",
-            "--env.task=maze", "--env.episode_length=5", "--eval.n_episodes=2", "--eval.batch_size=2",
-            "--policy.device=cpu", "--policy.sampler=DDIM", "--policy.num_inference_steps=2", "--seed=0",
-            f"--output_dir={out}"]
-    proc = subprocess.run(args, env=env, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-4000:]
-    overall = json.loads((out / "eval_info.json").read_text())["overall"]
-    assert overall["n_episodes"] == 2 and 0.0 <= overall["pc_success"] <= 100.0
