@@ -110,8 +110,8 @@ def _parse_overrides(text: str) -> dict:
 
 
 def check_checkpoint_folder(folder: str, known_types: list[str]) -> None:
-    """A clear error for a folder that is no LeRobot checkpoint, or whose policy type no
-    installed plugin registers (LeRobot's own message would call it "not registered")."""
+    """Why a folder's policy config failed to load, as a clear error: no config.json, not a policy
+    config, or a policy type that no installed plugin registers (LeRobot says "not registered")."""
     config = Path(folder) / "config.json"
     try:
         policy_type = json.loads(config.read_text())["type"]
@@ -153,15 +153,16 @@ class LeRobotController(BatchController):
         register_third_party_plugins()
         path, _, override_text = spec.partition("@")
         overrides = _parse_overrides(override_text)
-        if Path(path).is_dir():
-            check_checkpoint_folder(path, sorted(PreTrainedConfig.get_known_choices()))
         try:
             cfg = PreTrainedConfig.from_pretrained(path)
         except Exception as err:  # noqa: BLE001 - lerobot/hf raise many kinds
-            what = (f"cannot load the policy config of the checkpoint folder {path!r}" if Path(path).is_dir() else
-                    f"cannot load a LeRobot policy from {path!r}: not a checkpoint folder, and not a Hub id that "
-                    "resolves offline or online")
-            raise ValueError(f"{what} ({type(err).__name__}: {err})") from err
+            if not Path(path).is_dir():
+                raise ValueError(
+                    f"cannot load a LeRobot policy from {path!r}: not a checkpoint folder, and not a Hub id "
+                    f"that resolves offline or online ({type(err).__name__}: {err})"
+                ) from err
+            check_checkpoint_folder(path, sorted(PreTrainedConfig.get_known_choices()))
+            raise ValueError(f"cannot load the policy config of the checkpoint folder {path!r} ({type(err).__name__}: {err})") from err
         for k, v in overrides.items():
             if not hasattr(cfg, k):
                 raise ValueError(f"policy {cfg.type!r} has no config field {k!r} (from spec {spec!r})")

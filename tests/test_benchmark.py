@@ -109,7 +109,7 @@ def test_bad_input_is_refused_before_any_episode(tmp_path, kw, message, monkeypa
 @pytest.mark.parametrize(
     "config_json, message",
     [
-        ({"type": "nav_transformer"}, r"policy type 'nav_transformer' of .* is not available: is its plugin installed\?"),
+        ({"type": "nav_transformer"}, r"policy type 'nav_transformer' of .* is not available: is its plugin installed\? .*registered types: .*'ldp'"),
         (None, "a folder without config.json: not a LeRobot checkpoint"),
         ("{not json", "is not a LeRobot policy config"),
     ],

@@ -5,6 +5,7 @@ benchmarked; lerobot-eval on the shipped checkpoint."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -207,5 +208,7 @@ def test_lerobot_eval_runs_the_shipped_folder(tmp_path):
         _env(tmp_path),
         timeout=300,
     )
-    overall = json.loads((out / "eval_info.json").read_text())["overall"]
-    assert overall["n_episodes"] == 2 and 0.0 <= overall["pc_success"] <= 100.0
+    info = json.loads((out / "eval_info.json").read_text())
+    assert info["overall"]["n_episodes"] == 2 and 0.0 <= info["overall"]["pc_success"] <= 100.0
+    rewards = info["per_task"][0]["metrics"]["sum_rewards"]
+    assert len(rewards) == 2 and all(math.isfinite(r) for r in rewards)  # the shipped weights drove 2 episodes
