@@ -73,7 +73,7 @@ def measure(root: str | Path) -> dict:
     for g, d in groups.items():
         n_att, n_ok = attempts.get(g, (0, 0))
         d["attempts"] = n_att
-        d["expert_success_rate"] = n_ok / n_att if n_att else float("nan")
+        d["success_rate"] = n_ok / n_att if n_att else float("nan")
         d["mean_time_s"] = float(np.mean(d["lengths"])) * 0.4
     return {"info": info, "sidecar": sidecar, "groups": groups,
             "episodes": len(group_of), "frames": int(sum(lengths.values()))}
@@ -88,19 +88,29 @@ def render_card(root: str | Path, template: str = DEFAULT_TEMPLATE, repo_id: str
     order = {"static": 0, "dynamic": 1, "maze": 2, "zigzag": 3}
     for (s, p), d in sorted(m["groups"].items(), key=lambda kv: (order.get(kv[0][0], 9), kv[0][1])):
         ls = d["lengths"]
-        rate = "n/a" if d["attempts"] == 0 else f"{d['expert_success_rate']:.1%} ({d['attempts']})"
+        rate = "n/a" if d["attempts"] == 0 else f"{d["success_rate"]:.1%} ({d['attempts']})"
         rows.append(f"| {s} | {p} | {d['episodes']} | {d['frames']} | {rate} | "
                     f"{np.mean(ls):.1f} / {min(ls)} / {max(ls)} | {d['mean_time_s']:.1f} |")
     feats = info["features"]
-    flags = " ".join(f"--{k}=[{','.join(v)}]" if isinstance(v, list) else f"--{k}={v}" for k, v in opts.items()
-                     if k not in ("num_shards", "shard_index"))
+    parts = opts.get("parts", [opts])  # a --merge_mixed dataset lists the options of each part
+    commands = [_command(part) for part in parts]
+    if len(parts) > 1:
+        commands.append(f"ldp-hub generate --merge=[...] --merge_mixed=true --repo_id={repo_id}")
+    drivers = [part["driver"] for part in parts if part.get("driver")]
+    driver_text = ""
+    if drivers:
+        driver_text = (f"\nIn the episodes generated with `--driver` ({', '.join(f'`{d}`' for d in drivers)}) that policy "
+                       "drove and the expert's action in each state it reached was recorded (the relabelling of "
+                       "DAgger); their success rate is the driver's, and the executed action is the last action "
+                       "of the next frame's `observation.state`.\n")
     first = next(iter(m["groups"]), ("static", "global"))
     values = {
         "repo_id": repo_id,
         "codebase_version": info.get("codebase_version", "v3.0").lstrip("v"),
         "expert": opts.get("expert", "mppi"),
         "generator_version": sidecar.get("generator_version", "unknown"),
-        "command": f"ldp-hub generate {flags}".strip(),
+        "command": "`, then `".join(commands),
+        "driver_text": driver_text,
         "episode_count": m["episodes"],
         "frame_count": m["frames"],
         "fps": info["fps"],
@@ -114,6 +124,21 @@ def render_card(root: str | Path, template: str = DEFAULT_TEMPLATE, repo_id: str
     if not path.exists():
         raise CardError(f"card template {path} not found (templates live in {TEMPLATES})")
     return string.Template(path.read_text()).substitute(values)
+
+
+def _command(opts: dict) -> str:
+    """The generate command of a sidecar's options (quoted where a shell would split it)."""
+    import shlex
+
+    def text(v) -> str:
+        if isinstance(v, list):
+            return f"[{','.join(map(str, v))}]"
+        if isinstance(v, dict):  # as draccus reads it: {arrival_radius: 0.3}
+            return "{" + ", ".join(f"{k}: {x}" for k, x in v.items()) + "}"
+        return str(v)
+
+    flags = [f"--{k}={text(v)}" for k, v in opts.items() if k not in ("num_shards", "shard_index")]
+    return " ".join(["ldp-hub generate", *(shlex.quote(f) if any(c in f for c in "; {}'") else f for f in flags)])
 
 
 def write_card(root: str | Path, **kwargs) -> Path:

@@ -89,7 +89,13 @@ class GenerateConfig:
     overwrite: bool = False
     progress: bool = True
     card: bool = True  # render the dataset card into README.md
+    # a LeRobot checkpoint (a benchmark policy spec) that drives while the expert's action is
+    # recorded (DAgger relabelling, recorder.py); needs --keep=all, as its failures are the point
+    driver: str | None = None
     merge: list[str] | None = None  # instead of generating: merge these shard roots (in order) into --root
+    # --merge of datasets generated with different options (expert and driver data, say);
+    # without it every root must be a shard of one generation
+    merge_mixed: bool = False
 
     def validate(self) -> None:
         if not self.scenarios:
@@ -122,6 +128,16 @@ class GenerateConfig:
             make_expert(self.expert, PREFERENCES[0], **self.expert_options)
         except ValueError as err:
             raise GenerateError(str(err)) from None
+        if self.driver is not None:
+            if self.keep != "all":
+                raise GenerateError(f"--driver={self.driver!r} needs --keep=all (got --keep={self.keep}): "
+                                    "the states where the driving policy fails are the ones its data is for")
+            from .recorder import PolicyDriver
+
+            try:
+                PolicyDriver(self.driver)
+            except ValueError as err:
+                raise GenerateError(f"--driver: {err}") from None
 
     def content_options(self) -> dict:
         """The options that decide the dataset's content (a resume must match them)."""
@@ -132,6 +148,7 @@ class GenerateConfig:
             "expert": self.expert,
             # only when set, so that datasets written before the field existed still resume
             **({"expert_options": dict(self.expert_options)} if self.expert_options else {}),
+            **({"driver": self.driver} if self.driver else {}),
         }
 
 
@@ -199,24 +216,27 @@ def _worker_init() -> None:
 
 def slot_job(cfg: GenerateConfig, g: int, scenario: str, preference: str, k: int, staging: Path) -> tuple:
     """The picklable job of one slot for compute_slot."""
-    return (g, scenario, preference, k, cfg.keep, cfg.max_attempts, (cfg.expert, cfg.expert_options), str(staging))
+    return (g, scenario, preference, k, cfg.keep, cfg.max_attempts, (cfg.expert, cfg.expert_options), cfg.driver,
+            str(staging))
 
 
 def compute_slot(job: tuple) -> dict:
     """Play the attempts of one slot and stage the kept episode. Returns its summary."""
-    g, scenario, preference, k, keep, max_attempts, (expert_kind, expert_options), staging = job
+    g, scenario, preference, k, keep, max_attempts, (expert_kind, expert_options), driver_spec, staging = job
     from .experts import make_expert
-    from .recorder import make_env, run_episode
+    from .recorder import PolicyDriver, make_env, run_episode
 
+    if driver_spec is not None and _WORKER.get("driver_spec") != driver_spec:
+        _WORKER.update(driver_spec=driver_spec, driver=PolicyDriver(driver_spec))  # loaded once per worker
+    driver = _WORKER.get("driver") if driver_spec is not None else None
     key = (scenario, preference, expert_kind, tuple(sorted(expert_options.items())))
-    if key not in _WORKER:
-        _WORKER.clear()
-        _WORKER[key] = (make_env(scenario, "train"), make_expert(expert_kind, preference, **expert_options))
-    env, expert = _WORKER[key]
+    if _WORKER.get("key") != key:
+        _WORKER.update(key=key, env=make_env(scenario, "train"), expert=make_expert(expert_kind, preference, **expert_options))
+    env, expert = _WORKER["env"], _WORKER["expert"]
     attempts = []
     for j in range(max_attempts if keep == "success" else 1):
         idx = episode_index(preference, k, j)
-        rec = run_episode(env, expert, scenario, preference, idx, record=True)
+        rec = run_episode(env, expert, scenario, preference, idx, record=True, driver=driver)
         attempts.append({"episode_index": idx, "outcome": rec.outcome, "steps": rec.length})
         if keep == "all" or rec.outcome == "success":
             break
@@ -455,7 +475,7 @@ def generate(cfg: GenerateConfig) -> Path:
                 stats["attempts"] += len(meta["attempts"])
                 stats["successes"] += sum(a["outcome"] == "success" for a in meta["attempts"])
                 bar.update(1)
-                bar.set_postfix(expert_success=f"{stats['successes'] / stats['attempts']:.1%}",
+                bar.set_postfix(success=f"{stats['successes'] / stats['attempts']:.1%}",
                                 ep_per_min=f"{60 * bar.n / max(time.perf_counter() - t0, 1e-9):.1f}")
         ds.finalize()
     finally:
@@ -500,9 +520,12 @@ def _install_build(root: Path) -> None:
     shutil.rmtree(build, ignore_errors=True)
 
 
-def merge_shards(shard_roots: list[str | Path], repo_id: str, root: str | Path, card: bool = True) -> Path:
+def merge_shards(shard_roots: list[str | Path], repo_id: str, root: str | Path, card: bool = True,
+                 mixed: bool = False) -> Path:
     """Merge shard datasets (in shard order) with LeRobot's aggregate_datasets, and merge
-    their sidecars (episodes renumbered in order)."""
+    their sidecars (episodes renumbered in order). With `mixed`, the roots may come from
+    different generations (complete ones, any options); the sidecar then lists each part's
+    options under options["parts"] and tags every episode with its part."""
     from lerobot.datasets.aggregate import aggregate_datasets
 
     roots = [Path(r) for r in shard_roots]
@@ -513,21 +536,26 @@ def merge_shards(shard_roots: list[str | Path], repo_id: str, root: str | Path, 
             raise GenerateError(f"shard {r} is not a complete ldp-hub dataset (no complete {SIDECAR})")
         sidecars.append(sc)
     base = {k: v for k, v in sidecars[0]["options"].items() if k != "shard_index"}
-    for r, sc in zip(roots, sidecars):
-        other = {k: v for k, v in sc["options"].items() if k != "shard_index"}
-        if other != base:
-            raise GenerateError(f"shard {r} was generated with other options: {other} vs {base}")
-    indices = [sc["options"]["shard_index"] for sc in sidecars]
-    if indices != list(range(base["num_shards"])):
-        raise GenerateError(f"shards must be given in order 0..{base['num_shards'] - 1}, got shard indices {indices}")
+    if not mixed:
+        for r, sc in zip(roots, sidecars):
+            other = {k: v for k, v in sc["options"].items() if k != "shard_index"}
+            if other != base:
+                raise GenerateError(f"shard {r} was generated with other options: {other} vs {base}; "
+                                    "to merge different generations pass --merge_mixed=true")
+        indices = [sc["options"]["shard_index"] for sc in sidecars]
+        if indices != list(range(base["num_shards"])):
+            raise GenerateError(f"shards must be given in order 0..{base['num_shards'] - 1}, got shard indices {indices}")
     root = Path(root)
     if root.exists():
         raise GenerateError(f"merge target {root} already exists")
     aggregate_datasets([sc["options"]["repo_id"] for sc in sidecars], repo_id, roots=roots, aggr_root=root)
-    episodes = [e for sc in sidecars for e in sc["episodes"]]
+    episodes = [{**e, **({"part": part} if mixed else {})} for part, sc in enumerate(sidecars) for e in sc["episodes"]]
     for i, e in enumerate(episodes):
         e["dataset_episode_index"] = i
-    merged = {**sidecars[0], "options": {**base, "num_shards": 1, "shard_index": 0, "repo_id": repo_id},
+    options = {**base, "num_shards": 1, "shard_index": 0, "repo_id": repo_id}
+    if mixed:
+        options = {"repo_id": repo_id, "parts": [sc["options"] for sc in sidecars]}
+    merged = {**sidecars[0], "options": options,
               "merged_from_shards": len(roots), "episodes": episodes,
               "attempts_total": sum(sc["attempts_total"] for sc in sidecars),
               "successes_total": sum(sc["successes_total"] for sc in sidecars)}
@@ -547,7 +575,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE if err.code else EXIT_OK
     try:
         if cfg.merge:
-            root = merge_shards(cfg.merge, cfg.repo_id, cfg.root, card=cfg.card)
+            root = merge_shards(cfg.merge, cfg.repo_id, cfg.root, card=cfg.card, mixed=cfg.merge_mixed)
         else:
             root = generate(cfg)
     except GenerateError as err:

@@ -4,6 +4,12 @@ The recorder never builds an observation itself: it stores the env's own observa
 (lerobot_env_ldp/observation.py), so the dataset and the env cannot disagree. Frame t holds
 the observation before step t, the action taken, and next.reward / next.done / next.success
 of that step (LeRobot's convention), so an episode of n steps has n frames.
+
+With a driver (a LeRobot checkpoint, see PolicyDriver) the driver's action is the one executed
+and the expert's action in the same state is the one recorded: the relabelling step of DAgger
+(Ross et al. 2011), which puts the states a trained policy reaches, with the expert's
+correction in each, into the data. The executed action is the last action of the next frame's
+observation.state.
 """
 
 from __future__ import annotations
@@ -47,12 +53,45 @@ def make_env(scenario: str, split: str = "train", **sim_options) -> gym.Env:
     return gym.make(GYM_IDS[scenario], split=split, disable_env_checker=True, **sim_options)
 
 
+class PolicyDriver:
+    """A LeRobot checkpoint (a benchmark policy spec: folder or Hub id, optional
+    `@key=value;...` overrides) that drives one env, planned as the benchmark plans it."""
+
+    def __init__(self, spec: str):
+        from .controllers import LeRobotController, make_controller
+
+        self.controller = make_controller(spec)
+        if not isinstance(self.controller, LeRobotController):
+            raise ValueError(f"a driver must be a LeRobot checkpoint folder or Hub id, got {spec!r}")
+        self.spec = spec
+
+    def reset(self, seed: int) -> None:
+        self.controller.policy.reset()
+        if self.controller.streams:
+            self.controller.start_episode(0, seed)  # LDP: sampling noise seeded by the episode
+
+    def act(self, obs: dict, task: str) -> np.ndarray:
+        batch = {"pixels": {"costmap": obs["pixels"]["costmap"][None]}, "agent_pos": obs["agent_pos"][None],
+                 "environment_state": obs["environment_state"][None]}
+        if self.controller.streams:
+            return self.controller.act_slots([0], batch, [task])[0]
+        from lerobot.envs.utils import preprocess_observation
+
+        c = self.controller
+        with c.torch.inference_mode():
+            action = c.policy.select_action(c.pre({**preprocess_observation(batch), "task": [task]}))
+        return c.post(action).cpu().numpy()[0]
+
+
 def run_episode(env: gym.Env, expert, scenario: str, preference: str, episode_index: int,
-                record: bool = True) -> EpisodeRecord:
-    """Play episode `episode_index` of the env's split with the expert (seeded by it)."""
+                record: bool = True, driver: PolicyDriver | None = None) -> EpisodeRecord:
+    """Play episode `episode_index` of the env's split with the expert (seeded by it), or with
+    the driver executing while the expert's action is recorded."""
     obs, info = env.reset(seed=int(episode_index))
     base = env.unwrapped
     expert.reset(base.privileged(), seed=int(episode_index))
+    if driver is not None:
+        driver.reset(int(episode_index))
     costmaps, states, paths, actions, rewards, dones, successes = [], [], [], [], [], [], []
     while True:
         action = np.asarray(expert.act(obs, info, base.privileged()), dtype=np.float32)
@@ -61,6 +100,8 @@ def run_episode(env: gym.Env, expert, scenario: str, preference: str, episode_in
             states.append(obs["agent_pos"])
             paths.append(obs["environment_state"])
             actions.append(action)
+        if driver is not None:
+            action = np.asarray(driver.act(obs, base.task_description), dtype=np.float32)
         obs, reward, terminated, truncated, info = env.step(action)
         done = terminated or truncated
         if record:

@@ -301,6 +301,9 @@ def test_corrupt_staged_file_is_quarantined_and_recomputed(one_run, tmp_path):
     ({"num_shards": 2, "shard_index": 2}, "--shard_index must be in [0, 2)"),
     ({"expert": "sac"}, "unknown expert 'sac'"),
     ({"expert_options": "{arrival: 0.3}"}, "unknown MPPI option(s) ['arrival']"),
+    ({"driver": "ldp_hub/pretrained/ldp"}, "needs --keep=all (got --keep=success)"),
+    ({"driver": "no/such/folder", "keep": "all"}, "--driver: unknown policy 'no/such/folder'"),
+    ({"driver": "expert:global", "keep": "all"}, "a driver must be a LeRobot checkpoint"),
 ])
 def test_bad_options(tmp_path, capsys, override, needle):
     root = tmp_path / "ds"
@@ -357,3 +360,60 @@ def test_expert_options_reach_the_expert_and_the_sidecar(one_run, tmp_path, caps
     # a resume without the options would continue another dataset: refused, naming the difference
     assert gen.main(generate_args(root, resume=True)) == gen.EXIT_USAGE
     assert "expert_options" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- driver (DAgger)
+DRIVER = "ldp_hub/pretrained/ldp@sampler=DDIM;num_inference_steps=2;n_action_steps=1"
+
+
+@pytest.fixture(scope="module")
+def driven(tmp_path_factory) -> Path:
+    return make_dataset(tmp_path_factory.mktemp("driven") / "ds", scenarios=["static"], preferences=["global"],
+                        episodes=2, keep="all", driver=DRIVER)
+
+
+def test_a_driver_drives_and_the_expert_labels(driven):
+    """Replaying the driver's actions (the last action of each next frame's state) reproduces
+    every frame, and an expert fed those states gives exactly the recorded actions."""
+    from ldp_hub.experts import make_expert
+    from ldp_hub.recorder import make_env
+
+    t = read_tables(driven, "data")
+    episodes = sidecar(driven)["episodes"]
+    assert sidecar(driven)["options"]["driver"] == DRIVER and len(episodes) == 2
+    env, expert = make_env("static", "train"), make_expert("mppi", "global")
+    for e in episodes:
+        rows = t["episode_index"].to_numpy() == e["dataset_episode_index"]
+        states = np.stack(t["observation.state"].to_numpy()[rows])
+        labels = np.stack(t["action"].to_numpy()[rows])
+        executed = states[1:, 3:5]
+        assert e["length"] == len(states)
+        obs, info = env.reset(seed=e["env_episode_index"])
+        expert.reset(env.unwrapped.privileged(), seed=e["env_episode_index"])
+        for i in range(len(states)):
+            np.testing.assert_array_equal(obs["agent_pos"], states[i])
+            np.testing.assert_array_equal(np.asarray(expert.act(obs, info, env.unwrapped.privileged()), np.float32), labels[i])
+            if i + 1 < len(states):
+                obs, _, _, _, info = env.step(executed[i])
+    longest = max(episodes, key=lambda e: e["length"])
+    rows = t["episode_index"].to_numpy() == longest["dataset_episode_index"]
+    states, labels = np.stack(t["observation.state"].to_numpy()[rows]), np.stack(t["action"].to_numpy()[rows])
+    assert longest["length"] > 10 and not np.allclose(states[1:, 3:5], labels[:-1], atol=1e-3)  # the policy drove
+    assert DRIVER in (driven / "README.md").read_text()
+
+
+def test_expert_and_driver_data_merge_with_merge_mixed(one_run, driven, tmp_path, capsys):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    merged = tmp_path / "mixed"
+    args = [f"--merge=[{one_run},{driven}]", f"--root={merged}", "--repo_id=test/mixed"]
+    assert gen.main(args) == gen.EXIT_USAGE
+    assert "--merge_mixed=true" in capsys.readouterr().err and not merged.exists()
+    assert gen.main([*args, "--merge_mixed=true"]) == 0
+    sc = sidecar(merged)
+    assert sc["options"]["parts"] == [sidecar(one_run)["options"], sidecar(driven)["options"]]
+    n = len(sidecar(one_run)["episodes"])
+    assert [e["part"] for e in sc["episodes"]] == [0] * n + [1, 1]
+    assert LeRobotDataset("test/mixed", root=merged).meta.total_episodes == n + 2
+    card = (merged / "README.md").read_text()
+    assert "--merge_mixed=true" in card and DRIVER in card and "--expert=mppi" in card
