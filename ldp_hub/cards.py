@@ -88,7 +88,7 @@ def render_card(root: str | Path, template: str = DEFAULT_TEMPLATE, repo_id: str
     order = {"static": 0, "dynamic": 1, "maze": 2, "zigzag": 3}
     for (s, p), d in sorted(m["groups"].items(), key=lambda kv: (order.get(kv[0][0], 9), kv[0][1])):
         ls = d["lengths"]
-        rate = "n/a" if d["attempts"] == 0 else f"{d["success_rate"]:.1%} ({d['attempts']})"
+        rate = "n/a" if d["attempts"] == 0 else f"{d['success_rate']:.1%} ({d['attempts']})"
         rows.append(f"| {s} | {p} | {d['episodes']} | {d['frames']} | {rate} | "
                     f"{np.mean(ls):.1f} / {min(ls)} / {max(ls)} | {d['mean_time_s']:.1f} |")
     feats = info["features"]

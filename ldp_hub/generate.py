@@ -26,7 +26,14 @@ Shards
     --num_shards=n --shard_index=i generates the i-th contiguous block of the slot list into
     its own dataset; `ldp-hub generate --merge=[shard0,shard1,...] --root=OUT` (merge_shards:
     LeRobot's aggregate_datasets) concatenates shards in order, which gives the same
-    episodes, frames and order as one run.
+    episodes, frames and order as one run. With --merge_mixed=true the roots may be different
+    generations (expert data and driver data, say); the sidecar lists each part's options.
+
+Driver
+    --driver=<LeRobot checkpoint spec> (with --keep=all): the policy drives and the expert's
+    action in each state it reaches is recorded, the relabelling step of DAgger
+    (recorder.py). Merged with the expert data, it puts the expert's correction in the states
+    that the policy's own mistakes lead to into the data.
 """
 
 from __future__ import annotations
@@ -549,12 +556,17 @@ def merge_shards(shard_roots: list[str | Path], repo_id: str, root: str | Path, 
     if root.exists():
         raise GenerateError(f"merge target {root} already exists")
     aggregate_datasets([sc["options"]["repo_id"] for sc in sidecars], repo_id, roots=roots, aggr_root=root)
-    episodes = [{**e, **({"part": part} if mixed else {})} for part, sc in enumerate(sidecars) for e in sc["episodes"]]
+    options = {**base, "num_shards": 1, "shard_index": 0, "repo_id": repo_id}
+    episodes = [dict(e) for sc in sidecars for e in sc["episodes"]]
+    if mixed:  # a root that is itself a mixed merge contributes its parts (a flat list)
+        parts, first_part = [], []
+        for sc in sidecars:
+            first_part.append(len(parts))
+            parts.extend(sc["options"].get("parts", [sc["options"]]))
+        options = {"repo_id": repo_id, "parts": parts}
+        episodes = [{**e, "part": first + e.get("part", 0)} for first, sc in zip(first_part, sidecars) for e in sc["episodes"]]
     for i, e in enumerate(episodes):
         e["dataset_episode_index"] = i
-    options = {**base, "num_shards": 1, "shard_index": 0, "repo_id": repo_id}
-    if mixed:
-        options = {"repo_id": repo_id, "parts": [sc["options"] for sc in sidecars]}
     merged = {**sidecars[0], "options": options,
               "merged_from_shards": len(roots), "episodes": episodes,
               "attempts_total": sum(sc["attempts_total"] for sc in sidecars),
