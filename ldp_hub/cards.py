@@ -60,11 +60,13 @@ def measure(root: str | Path) -> dict:
         success_of[e] |= bool(o)
     groups: dict[tuple, dict] = {}
     for e, g in group_of.items():
-        d = groups.setdefault(g, {"episodes": 0, "frames": 0, "lengths": [], "successful": 0})
+        d = groups.setdefault(g, {"episodes": 0, "frames": 0, "lengths": [], "success_lengths": [], "successful": 0})
         d["episodes"] += 1
         d["frames"] += lengths[e]
         d["lengths"].append(lengths[e])
         d["successful"] += success_of[e]
+        if success_of[e]:
+            d["success_lengths"].append(lengths[e])
     attempts = defaultdict(lambda: [0, 0])
     for rec in sidecar.get("episodes", []):
         a = attempts[(rec["scenario"], rec["preference"])]
@@ -74,7 +76,8 @@ def measure(root: str | Path) -> dict:
         n_att, n_ok = attempts.get(g, (0, 0))
         d["attempts"] = n_att
         d["success_rate"] = n_ok / n_att if n_att else float("nan")
-        d["mean_time_s"] = float(np.mean(d["lengths"])) * 0.4
+        # over successful episodes only (with --keep=all or a driver some episodes fail)
+        d["mean_time_s"] = float(np.mean(d["success_lengths"])) * 0.4 if d["success_lengths"] else float("nan")
     return {"info": info, "sidecar": sidecar, "groups": groups,
             "episodes": len(group_of), "frames": int(sum(lengths.values()))}
 

@@ -400,6 +400,11 @@ def test_a_driver_drives_and_the_expert_labels(driven):
     states, labels = np.stack(t["observation.state"].to_numpy()[rows]), np.stack(t["action"].to_numpy()[rows])
     assert longest["length"] > 10 and not np.allclose(states[1:, 3:5], labels[:-1], atol=1e-3)  # the policy drove
     assert DRIVER in (driven / "README.md").read_text()
+    from ldp_hub.cards import measure
+
+    times = [e["elapsed_time"] for e in episodes if e["outcome"] == "success"]  # the card's time: successes only
+    np.testing.assert_allclose(measure(driven)["groups"][("static", "global")]["mean_time_s"],
+                               np.mean(times) if times else np.nan)
 
 
 def test_expert_and_driver_data_merge_with_merge_mixed(one_run, driven, tmp_path, capsys):
