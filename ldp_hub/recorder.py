@@ -63,7 +63,6 @@ class PolicyDriver:
         self.controller = make_controller(spec)
         if not isinstance(self.controller, LeRobotController):
             raise ValueError(f"a driver must be a LeRobot checkpoint folder or Hub id, got {spec!r}")
-        self.spec = spec
 
     def reset(self, seed: int) -> None:
         self.controller.policy.reset()

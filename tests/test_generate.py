@@ -375,6 +375,7 @@ def driven(tmp_path_factory) -> Path:
 def test_a_driver_drives_and_the_expert_labels(driven):
     """Replaying the driver's actions (the last action of each next frame's state) reproduces
     every frame, and an expert fed those states gives exactly the recorded actions."""
+    from ldp_hub.cards import measure
     from ldp_hub.experts import make_expert
     from ldp_hub.recorder import make_env
 
@@ -382,6 +383,7 @@ def test_a_driver_drives_and_the_expert_labels(driven):
     episodes = sidecar(driven)["episodes"]
     assert sidecar(driven)["options"]["driver"] == DRIVER and len(episodes) == 2
     env, expert = make_env("static", "train"), make_expert("mppi", "global")
+    drove = []
     for e in episodes:
         rows = t["episode_index"].to_numpy() == e["dataset_episode_index"]
         states = np.stack(t["observation.state"].to_numpy()[rows])
@@ -395,13 +397,10 @@ def test_a_driver_drives_and_the_expert_labels(driven):
             np.testing.assert_array_equal(np.asarray(expert.act(obs, info, env.unwrapped.privileged()), np.float32), labels[i])
             if i + 1 < len(states):
                 obs, _, _, _, info = env.step(executed[i])
-    longest = max(episodes, key=lambda e: e["length"])
-    rows = t["episode_index"].to_numpy() == longest["dataset_episode_index"]
-    states, labels = np.stack(t["observation.state"].to_numpy()[rows]), np.stack(t["action"].to_numpy()[rows])
-    assert longest["length"] > 10 and not np.allclose(states[1:, 3:5], labels[:-1], atol=1e-3)  # the policy drove
+        if len(states) > 10:
+            drove.append(not np.allclose(executed, labels[:-1], atol=1e-3))
+    assert drove and all(drove)  # the policy's actions were executed, not the expert's
     assert DRIVER in (driven / "README.md").read_text()
-    from ldp_hub.cards import measure
-
     times = [e["elapsed_time"] for e in episodes if e["outcome"] == "success"]  # the card's time: successes only
     np.testing.assert_allclose(measure(driven)["groups"][("static", "global")]["mean_time_s"],
                                np.mean(times) if times else np.nan)
@@ -422,3 +421,7 @@ def test_expert_and_driver_data_merge_with_merge_mixed(one_run, driven, tmp_path
     assert LeRobotDataset("test/mixed", root=merged).meta.total_episodes == n + 2
     card = (merged / "README.md").read_text()
     assert "--merge_mixed=true" in card and DRIVER in card and "--expert=mppi" in card
+    again = tmp_path / "again"  # a mixed merge of a mixed merge: one flat list of parts
+    assert gen.main([f"--merge=[{merged},{driven}]", f"--root={again}", "--repo_id=test/mixed", "--merge_mixed=true"]) == 0
+    assert len(sidecar(again)["options"]["parts"]) == 3
+    assert [e["part"] for e in sidecar(again)["episodes"]] == [0] * n + [1, 1, 2, 2]
