@@ -110,7 +110,7 @@ def render_card(root: str | Path, template: str = DEFAULT_TEMPLATE, repo_id: str
     values = {
         "repo_id": repo_id,
         "codebase_version": info.get("codebase_version", "v3.0").lstrip("v"),
-        "expert": opts.get("expert", "mppi"),
+        "expert": parts[0].get("expert", "mppi"),
         "generator_version": sidecar.get("generator_version", "unknown"),
         "command": "`, then `".join(commands),
         "driver_text": driver_text,
