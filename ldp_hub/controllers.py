@@ -109,9 +109,10 @@ def _parse_overrides(text: str) -> dict:
     return out
 
 
-def check_checkpoint_folder(folder: str, known_types: list[str]) -> None:
+def check_checkpoint_folder(folder: str, known_types: list[str], name: str | None = None) -> None:
     """Why a folder's policy config failed to load, as a clear error: no config.json, not a policy
-    config, or a policy type that no installed plugin registers (LeRobot says "not registered")."""
+    config, or a policy type that no installed plugin registers (LeRobot says "not registered").
+    `name` is what the user gave (a Hub id whose config.json came from the cache)."""
     config = Path(folder) / "config.json"
     try:
         policy_type = json.loads(config.read_text())["type"]
@@ -121,9 +122,20 @@ def check_checkpoint_folder(folder: str, known_types: list[str]) -> None:
         raise ValueError(f"{config} is not a LeRobot policy config (JSON with a 'type'): {type(err).__name__}: {err}") from None
     if policy_type not in known_types:
         raise ValueError(
-            f"policy type {policy_type!r} of {folder!r} is not available: is its plugin installed? LeRobot "
+            f"policy type {policy_type!r} of {name or folder!r} is not available: is its plugin installed? LeRobot "
             f"imports plugins from installed packages named lerobot_policy_<name>; registered types: {known_types}"
         )
+
+
+def hub_config_folder(repo_id: str) -> str | None:
+    """The folder of a Hub model's config.json (from the Hub cache offline, or the Hub online),
+    or None when the id does not resolve."""
+    from huggingface_hub import hf_hub_download
+
+    try:
+        return str(Path(hf_hub_download(repo_id, "config.json")).parent)
+    except Exception:  # noqa: BLE001 - not found, offline without a cache entry, bad id
+        return None
 
 
 def weights_fingerprint(policy) -> str:
@@ -156,13 +168,15 @@ class LeRobotController(BatchController):
         try:
             cfg = PreTrainedConfig.from_pretrained(path)
         except Exception as err:  # noqa: BLE001 - lerobot/hf raise many kinds
-            if not Path(path).is_dir():
+            known = sorted(PreTrainedConfig.get_known_choices())
+            folder = path if Path(path).is_dir() else hub_config_folder(path)
+            if folder is None:
                 raise ValueError(
                     f"cannot load a LeRobot policy from {path!r}: not a checkpoint folder, and not a Hub id "
                     f"that resolves offline or online ({type(err).__name__}: {err})"
                 ) from err
-            check_checkpoint_folder(path, sorted(PreTrainedConfig.get_known_choices()))
-            raise ValueError(f"cannot load the policy config of the checkpoint folder {path!r} ({type(err).__name__}: {err})") from err
+            check_checkpoint_folder(folder, known, name=path)
+            raise ValueError(f"cannot load the policy config of {path!r} ({type(err).__name__}: {err})") from err
         for k, v in overrides.items():
             if not hasattr(cfg, k):
                 raise ValueError(f"policy {cfg.type!r} has no config field {k!r} (from spec {spec!r})")

@@ -124,6 +124,24 @@ def test_a_checkpoint_folder_of_an_unknown_type_or_without_config_is_refused(tmp
     assert not (tmp_path / "out" / "table.md").exists()
 
 
+def test_a_hub_model_of_an_unknown_type_is_refused_naming_its_type(tmp_path, monkeypatch):
+    """A Hub id whose cached config.json names a type no installed plugin registers."""
+    from huggingface_hub import constants
+
+    repo = tmp_path / "hub" / "models--someone--nav-model"
+    revision = "0" * 40
+    (repo / "snapshots" / revision).mkdir(parents=True)
+    (repo / "snapshots" / revision / "config.json").write_text(json.dumps({"type": "nav_transformer"}))
+    (repo / "refs").mkdir()
+    (repo / "refs" / "main").write_text(revision)
+    monkeypatch.setattr(constants, "HF_HUB_CACHE", str(tmp_path / "hub"))
+    monkeypatch.setattr(constants, "HF_HUB_OFFLINE", True)
+    with pytest.raises(ValueError, match=r"policy type 'nav_transformer' of 'someone/nav-model' is not available: "
+                                         r"is its plugin installed\? .*registered types: .*'ldp'"):
+        benchmark.run(config(tmp_path / "out", policies=["someone/nav-model"]))
+    assert not (tmp_path / "out" / "table.md").exists()
+
+
 def test_cli_exit_code_on_bad_input(tmp_path, capsys):
     assert benchmark.main(["--scenarios=[forest]", f"--output_dir={tmp_path}"]) == 2
     assert "unknown scenario" in capsys.readouterr().out
