@@ -58,8 +58,13 @@ class PolicyDriver:
     `@key=value;...` overrides) that drives one env, planned as the benchmark plans it."""
 
     def __init__(self, spec: str):
+        import torch
+
         from .controllers import LeRobotController, make_controller
 
+        # One thread, whatever the worker count: float sums in other thread counts round
+        # differently, and an episode's actions (so its states) would depend on --workers.
+        torch.set_num_threads(1)
         self.controller = make_controller(spec)
         if not isinstance(self.controller, LeRobotController):
             raise ValueError(f"a driver must be a LeRobot checkpoint folder or Hub id, got {spec!r}")

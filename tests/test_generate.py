@@ -406,6 +406,13 @@ def test_a_driver_drives_and_the_expert_labels(driven):
                                np.mean(times) if times else np.nan)
 
 
+@pytest.mark.slow
+def test_a_driven_dataset_is_the_same_with_two_workers(driven, tmp_path):
+    two = make_dataset(tmp_path / "two", scenarios=["static"], preferences=["global"], episodes=2, keep="all",
+                       driver=DRIVER, workers=2)
+    assert_same_dataset(driven, two)
+
+
 def test_expert_and_driver_data_merge_with_merge_mixed(one_run, driven, tmp_path, capsys):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
