@@ -56,10 +56,16 @@ class BenchmarkConfig:
     gif_seeds: list[int] = field(default_factory=lambda: [0])
     overlay_seed: int = 0
     output_dir: Path = Path("outputs/benchmark")
+    # simulator options (SimParams fields) of every env, e.g. the original's
+    # {n_beams: 2000, n_substeps: 1}; recorded in results.json. Empty: the defaults
+    sim_options: dict = field(default_factory=dict)
 
     def validate(self) -> None:
         if not self.policies:
             raise ValueError("--policies is empty; give at least one policy spec")
+        from lerobot_env_ldp import SimParams
+
+        SimParams.from_options(**self.sim_options)  # names an unknown option and lists the valid ones
         for sc in self.scenarios:
             check_scenario(sc)
         check_split(self.split)
@@ -75,6 +81,12 @@ class BenchmarkConfig:
         """The test seeds, split into `chunks` contiguous ranges of near-equal size."""
         seeds = np.arange(self.first_seed, self.first_seed + self.episodes)
         return [c.tolist() for c in np.array_split(seeds, self.chunks)]
+
+
+def make_bench_env(cfg: BenchmarkConfig, scenario: str):
+    import gymnasium as gym
+
+    return gym.make(GYM_IDS[scenario], split=cfg.split, render_mode="rgb_array", **cfg.sim_options)
 
 
 @dataclass
@@ -178,7 +190,7 @@ def _wave_episodes(controller, spec, scenario, cfg, seeds, results, trajectories
     for w in range(0, len(seeds), cfg.batch_size):
         wave = seeds[w : w + cfg.batch_size]
         vec = gym.vector.SyncVectorEnv(
-            [lambda: FreezeAfterEpisodeEnd(gym.make(GYM_IDS[scenario], split=cfg.split, render_mode="rgb_array")) for _ in wave]
+            [lambda: FreezeAfterEpisodeEnd(make_bench_env(cfg, scenario)) for _ in wave]
         )
         obs, info = vec.reset(seed=wave, options={"lerobot_new_rollout": True})
         controller.reset(vec, wave)
@@ -207,10 +219,7 @@ def _stream_episodes(controller, spec, scenario, cfg, seeds, results, trajectori
     plan's cost hardly grows with its batch: 0.2 s at 2 envs, 0.77 s at 25 for DDIM-10).
     Each episode is the same env episode as in a wave (reset(seed) fixes it), and its sampling
     noise is its own (seeded with its seed): only the batch it plans in differs."""
-    import gymnasium as gym
-
-    envs = [gym.make(GYM_IDS[scenario], split=cfg.split, render_mode="rgb_array")
-            for _ in range(min(cfg.batch_size, len(seeds)))]
+    envs = [make_bench_env(cfg, scenario) for _ in range(min(cfg.batch_size, len(seeds)))]
     todo = iter(seeds)
     seed_of: list[int | None] = [None] * len(envs)
     obs: list = [None] * len(envs)
@@ -342,11 +351,9 @@ def _plot_bars(cfg, summary, out: Path) -> None:
 def _plot_overlays(cfg, jobs, out: Path) -> None:
     from PIL import Image, ImageDraw
 
-    import gymnasium as gym
-
     colours = [(220, 40, 40), (30, 120, 220), (30, 160, 60), (200, 120, 0), (140, 60, 200), (0, 160, 160)]
     for sc in cfg.scenarios:
-        env = gym.make(GYM_IDS[sc], split=cfg.split, render_mode="rgb_array")
+        env = make_bench_env(cfg, sc)
         env.reset(seed=cfg.overlay_seed)
         img = Image.fromarray(env.render())
         d = ImageDraw.Draw(img)

@@ -99,6 +99,9 @@ class GenerateConfig:
     # a LeRobot checkpoint (a benchmark policy spec) that drives while the expert's action is
     # recorded (DAgger relabelling, recorder.py); needs --keep=all, as its failures are the point
     driver: str | None = None
+    # simulator options (SimParams fields) of every episode, e.g. the original's
+    # {n_beams: 2000, n_substeps: 1}; recorded with the content options. Empty: the defaults
+    sim_options: dict = field(default_factory=dict)
     merge: list[str] | None = None  # instead of generating: merge these shard roots (in order) into --root
     # --merge of datasets generated with different options (expert and driver data, say);
     # without it every root must be a shard of one generation
@@ -135,6 +138,12 @@ class GenerateConfig:
             make_expert(self.expert, PREFERENCES[0], **self.expert_options)
         except ValueError as err:
             raise GenerateError(str(err)) from None
+        from lerobot_env_ldp import SimParams
+
+        try:
+            SimParams.from_options(**self.sim_options)
+        except (ValueError, TypeError) as err:
+            raise GenerateError(f"--sim_options: {err}") from None
         if self.driver is not None:
             if self.keep != "all":
                 raise GenerateError(f"--driver={self.driver!r} needs --keep=all (got --keep={self.keep}): "
@@ -156,6 +165,7 @@ class GenerateConfig:
             # only when set, so that datasets written before the field existed still resume
             **({"expert_options": dict(self.expert_options)} if self.expert_options else {}),
             **({"driver": self.driver} if self.driver else {}),
+            **({"sim_options": dict(self.sim_options)} if self.sim_options else {}),
         }
 
 
@@ -185,11 +195,11 @@ def task_string(scenario: str, preference: str) -> str:
 
 
 # --------------------------------------------------------------------------- features
-def dataset_features() -> dict:
+def dataset_features(sim_options: dict | None = None) -> dict:
     from lerobot_env_ldp import STATE_NAMES, SimParams
     from lerobot_env_ldp.observation import path_names
 
-    p = SimParams()
+    p = SimParams.from_options(**(sim_options or {}))  # the costmap size and path points set the shapes
     n = p.costmap_size
     return {
         COSTMAP_KEY: {"dtype": "image", "shape": (n, n, 3), "names": ["height", "width", "channel"]},
@@ -224,21 +234,22 @@ def _worker_init() -> None:
 def slot_job(cfg: GenerateConfig, g: int, scenario: str, preference: str, k: int, staging: Path) -> tuple:
     """The picklable job of one slot for compute_slot."""
     return (g, scenario, preference, k, cfg.keep, cfg.max_attempts, (cfg.expert, cfg.expert_options), cfg.driver,
-            str(staging))
+            cfg.sim_options, str(staging))
 
 
 def compute_slot(job: tuple) -> dict:
     """Play the attempts of one slot and stage the kept episode. Returns its summary."""
-    g, scenario, preference, k, keep, max_attempts, (expert_kind, expert_options), driver_spec, staging = job
+    g, scenario, preference, k, keep, max_attempts, (expert_kind, expert_options), driver_spec, sim_options, staging = job
     from .experts import make_expert
     from .recorder import PolicyDriver, make_env, run_episode
 
     if driver_spec is not None and _WORKER.get("driver_spec") != driver_spec:
         _WORKER.update(driver_spec=driver_spec, driver=PolicyDriver(driver_spec))  # loaded once per worker
     driver = _WORKER.get("driver") if driver_spec is not None else None
-    key = (scenario, preference, expert_kind, tuple(sorted(expert_options.items())))
+    key = (scenario, preference, expert_kind, repr(sorted(expert_options.items())), repr(sorted(sim_options.items())))
     if _WORKER.get("key") != key:
-        _WORKER.update(key=key, env=make_env(scenario, "train"), expert=make_expert(expert_kind, preference, **expert_options))
+        _WORKER.update(key=key, env=make_env(scenario, "train", **sim_options),
+                       expert=make_expert(expert_kind, preference, **expert_options))
     env, expert = _WORKER["env"], _WORKER["expert"]
     attempts = []
     for j in range(max_attempts if keep == "success" else 1):
@@ -448,7 +459,7 @@ def generate(cfg: GenerateConfig) -> Path:
         shutil.rmtree(build)  # the LeRobot part is rebuilt from the staging files
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    ds = LeRobotDataset.create(cfg.repo_id, fps=FPS, features=dataset_features(), root=build, use_videos=False)
+    ds = LeRobotDataset.create(cfg.repo_id, fps=FPS, features=dataset_features(cfg.sim_options), root=build, use_videos=False)
     from tqdm.auto import tqdm
 
     bar = tqdm(total=len(slots), desc=f"generate {cfg.repo_id}", unit="ep", disable=not cfg.progress, smoothing=0.05)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 
 import pytest
@@ -140,6 +141,17 @@ def test_a_hub_model_of_an_unknown_type_is_refused_naming_its_type(tmp_path, mon
                                          r"is its plugin installed\? .*registered types: .*'ldp'"):
         benchmark.run(config(tmp_path / "out", policies=["someone/nav-model"]))
     assert not (tmp_path / "out" / "table.md").exists()
+
+
+def test_sim_options_reach_every_env_and_the_results(tmp_path):
+    """The original's final-pose collision check and a 5-step limit: every episode ends by step 5."""
+    benchmark.run(config(tmp_path, sim_options={"n_substeps": 1, "max_steps": 5}))
+    payload = json.loads((tmp_path / "results.json").read_text())
+    assert payload["config"]["sim_options"] == {"n_substeps": 1, "max_steps": 5}
+    with open(tmp_path / "episodes.csv") as f:
+        assert all(float(row["time_s"]) <= 5 * 0.4 + 1e-9 for row in csv.DictReader(f))
+    with pytest.raises(ValueError, match=r"unknown simulator option\(s\) \['beams'\]"):
+        benchmark.run(config(tmp_path / "bad", sim_options={"beams": 2000}))
 
 
 def test_cli_exit_code_on_bad_input(tmp_path, capsys):

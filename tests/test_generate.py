@@ -304,6 +304,7 @@ def test_corrupt_staged_file_is_quarantined_and_recomputed(one_run, tmp_path):
     ({"driver": "ldp_hub/pretrained/ldp"}, "needs --keep=all (got --keep=success)"),
     ({"driver": "no/such/folder", "keep": "all"}, "--driver: unknown policy 'no/such/folder'"),
     ({"driver": "expert:global", "keep": "all"}, "a driver must be a LeRobot checkpoint"),
+    ({"sim_options": "{beams: 2000}"}, "--sim_options: unknown simulator option(s) ['beams']"),
 ])
 def test_bad_options(tmp_path, capsys, override, needle):
     root = tmp_path / "ds"
@@ -432,3 +433,18 @@ def test_expert_and_driver_data_merge_with_merge_mixed(one_run, driven, tmp_path
     assert gen.main([f"--merge=[{merged},{driven}]", f"--root={again}", "--repo_id=test/mixed", "--merge_mixed=true"]) == 0
     assert len(sidecar(again)["options"]["parts"]) == 3
     assert [e["part"] for e in sidecar(again)["episodes"]] == [0] * n + [1, 1, 2, 2]
+
+
+def test_sim_options_reach_every_episode_and_the_sidecar(tmp_path, capsys):
+    """--sim_options sets the simulator of every episode (here the original's 2000 beams and a
+    10-step limit) and is a content option, so a resume must repeat it."""
+    root = make_dataset(tmp_path / "sim", scenarios=["maze"], preferences=["global"], episodes=2, keep="all",
+                        sim_options="{n_beams: 2000, max_steps: 10}")
+    sc = sidecar(root)
+    assert sc["options"]["sim_options"] == {"n_beams": 2000, "max_steps": 10}
+    assert all(e["length"] <= 10 for e in sc["episodes"])
+    t = read_tables(root, "data")
+    assert len(t) == sum(e["length"] for e in sc["episodes"])
+    assert gen.main(generate_args(root, scenarios=["maze"], preferences=["global"], episodes=2, keep="all",
+                                  resume=True)) == gen.EXIT_USAGE
+    assert "sim_options" in capsys.readouterr().err
