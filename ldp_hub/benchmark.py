@@ -84,9 +84,9 @@ class BenchmarkConfig:
 
 
 def make_bench_env(cfg: BenchmarkConfig, scenario: str):
-    import gymnasium as gym
+    from .recorder import make_env
 
-    return gym.make(GYM_IDS[scenario], split=cfg.split, render_mode="rgb_array", **cfg.sim_options)
+    return make_env(scenario, cfg.split, render_mode="rgb_array", **cfg.sim_options)
 
 
 @dataclass
