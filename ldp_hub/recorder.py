@@ -48,15 +48,9 @@ class EpisodeRecord:
 
 
 def make_env(scenario: str, split: str = "train", render_mode: str | None = None, **sim_options) -> gym.Env:
-    """The registered env with simulator options; its TimeLimit follows `max_steps` (the
-    registration's is the default 200 steps)."""
-    from lerobot_env_ldp import SimParams
-
     if scenario not in GYM_IDS:
         raise ValueError(f"unknown scenario {scenario!r}; valid scenarios: {sorted(GYM_IDS)}")
-    limit = SimParams.from_options(**sim_options).max_steps
-    return gym.make(GYM_IDS[scenario], split=split, render_mode=render_mode, disable_env_checker=True,
-                    max_episode_steps=limit, **sim_options)
+    return gym.make(GYM_IDS[scenario], split=split, render_mode=render_mode, disable_env_checker=True, **sim_options)
 
 
 class PolicyDriver:

@@ -152,8 +152,6 @@ def test_sim_options_reach_every_env_and_the_results(tmp_path):
         assert all(float(row["time_s"]) <= 5 * 0.4 + 1e-9 for row in csv.DictReader(f))
     with pytest.raises(ValueError, match=r"unknown simulator option\(s\) \['beams'\]"):
         benchmark.run(config(tmp_path / "bad", sim_options={"beams": 2000}))
-    long = benchmark.make_bench_env(config(tmp_path, sim_options={"max_steps": 300}), "maze")
-    assert long.spec.max_episode_steps == 300 and long.unwrapped.params.max_steps == 300  # not the registered 200
 
 
 def test_cli_exit_code_on_bad_input(tmp_path, capsys):

@@ -270,3 +270,16 @@ def test_clearance_grid_equals_the_capped_clearance(scenario, resolution, offset
     c = (np.arange(n) + offset) * resolution
     points = np.stack(np.meshgrid(c, c, indexing="ij"), axis=-1)
     np.testing.assert_array_equal(world.clearance_grid(resolution, offset, 1.0), np.minimum(world.clearance(points), 1.0))
+
+
+def test_the_max_steps_option_sets_the_episode_limit():
+    """gym.make(id, max_steps=N) ends an episode at step N, above the default 200 too, and the
+    env reports N where LeRobot's rollout reads its limit."""
+    env = gym.make("lerobot_env_ldp/Static-v0", max_steps=230)
+    assert env.get_wrapper_attr("_max_episode_steps") == 230
+    env.reset(seed=0)
+    for step in range(1, 231):
+        _, _, terminated, truncated, _ = env.step(np.zeros(2, dtype=np.float32))  # stands still
+        if terminated or truncated:
+            break
+    assert (step, terminated, truncated) == (230, False, True)

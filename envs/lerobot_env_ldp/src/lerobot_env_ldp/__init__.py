@@ -21,7 +21,6 @@ for _scenario, _gym_id in GYM_IDS.items():
         register(
             id=_gym_id,
             entry_point="lerobot_env_ldp.env:LDPNavEnv",
-            max_episode_steps=SimParams().max_steps,
             kwargs={"scenario": _scenario},
         )
 

@@ -60,6 +60,9 @@ class LDPNavEnv(gym.Env):
             raise ValueError(f"unknown render_mode {render_mode!r}; valid: [None, 'rgb_array']")
         self.render_mode = render_mode
         self.params = p = SimParams.from_options(**options)
+        # The env truncates at p.max_steps itself (no TimeLimit in the registration, so that
+        # gym.make(id, max_steps=N) means N); LeRobot's rollout reads the limit from here.
+        self._max_episode_steps = p.max_steps
         self.metadata = {**self.metadata, "render_fps": FrameRate(1.0 / p.dt)}
         self.task = self.task_description = f"navigate to the goal ({scenario} scenario)"
         self.sensor = CostmapSensor(p.n_beams, p.laser_range, p.costmap_size, p.costmap_extent, p.robot_length, p.robot_width)
