@@ -152,6 +152,7 @@ def test_sim_options_reach_every_env_and_the_results(tmp_path):
         assert all(float(row["time_s"]) <= 5 * 0.4 + 1e-9 for row in csv.DictReader(f))
     with pytest.raises(ValueError, match=r"unknown simulator option\(s\) \['beams'\]"):
         benchmark.run(config(tmp_path / "bad", sim_options={"beams": 2000}))
+    assert benchmark.make_bench_env(config(tmp_path, sim_options={"n_substeps": 1}), "maze").unwrapped.params.n_substeps == 1
 
 
 def test_cli_exit_code_on_bad_input(tmp_path, capsys):
