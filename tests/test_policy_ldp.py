@@ -519,19 +519,26 @@ def test_warm_start_copies_matching_weights(tmp_path):
     assert torch.equal(new.model.unet.state_dict()["final_conv.1.weight"], old.model.unet.state_dict()["final_conv.1.weight"])
 
 
-def test_warm_start_to_motion_state_keeps_the_trained_function(tmp_path):
-    """Adding (speed, steering) to the conditioning: the warm-started U-Net predicts exactly
-    what the checkpoint predicted, whatever the new inputs, until training weights them."""
+@pytest.mark.parametrize(
+    ("overrides", "added_columns", "new_column"),
+    [({"use_motion_state": True}, 4, "step1/motion1"), ({"costmap_feature_dim": 40}, 48, "step1/costmap39")],
+)
+def test_warm_start_to_a_wider_conditioning_keeps_the_trained_function(tmp_path, overrides, added_columns, new_column):
+    """Adding (speed, steering) to the conditioning, or widening the costmap feature: the
+    warm-started U-Net predicts exactly what the checkpoint predicted, whatever the new
+    inputs, until training weights them."""
     from ldp_hub.pretrained.warm_start import WarmStartConfig, warm_start
 
     old = make_policy()
     old.save_pretrained(tmp_path / "old")
-    report = warm_start(WarmStartConfig(checkpoint=tmp_path / "old", output=tmp_path / "new",
-                                        overrides={"use_motion_state": True}))
+    report = warm_start(WarmStartConfig(checkpoint=tmp_path / "old", output=tmp_path / "new", overrides=overrides))
     assert report["fresh"] == []
     new = LdpPolicy.from_pretrained(tmp_path / "new")
-    assert new.config.use_motion_state and new.model.global_cond_dim == old.model.global_cond_dim + 4
-    assert "step1/motion1" in new.model.conditioning_layout()
+    assert all(getattr(new.config, k) == v for k, v in overrides.items())
+    assert new.model.global_cond_dim == old.model.global_cond_dim + added_columns
+    assert new_column in new.model.conditioning_layout()
+    if "costmap_feature_dim" in overrides:  # the new features are not zero: only their weights are
+        assert new.model.costmap_encoder.out.weight[old.config.costmap_feature_dim :].abs().sum() > 0
     batch = obs_batch(b=3, seed=1)
     x, t = torch.randn(3, 8, 2), torch.tensor([3, 50, 99])
     with torch.no_grad():

@@ -5,7 +5,9 @@ shape match, keep the new layers at their initialisation, and write a folder tha
 A change of the conditioning (e.g. use_motion_state: true) widens the U-Net's FiLM layers and
 the null embedding: their trained columns are moved to the new layout and the new inputs'
 columns start at zero, so the warm-started network computes exactly what the checkpoint did
-until training gives the new inputs a weight.
+until training gives the new inputs a weight. A wider costmap feature (costmap_feature_dim) works
+the same way: the encoder's output layer keeps its trained rows, its new rows start at their
+initialisation, and the U-Net's columns for them start at zero.
 
     python -m ldp_hub.pretrained.warm_start --checkpoint=outputs/train/ldp/checkpoints/last/pretrained_model \\
         --output=outputs/train/ldp_grid_init --overrides='{small_cnn_pooling: grid}'
@@ -52,6 +54,7 @@ def warm_start(cfg: WarmStartConfig) -> dict:
     new = policy.state_dict()
     copied = {k: v for k, v in old.items() if k in new and new[k].shape == v.shape and k != "ema_step"}
     copied.update(_widened_conditioning(old, new, trained.model, policy.model, skip=copied))
+    copied.update(_widened_encoder_output(old, new, skip=copied))
     for key in new:  # a checkpoint saved without EMA weights: the EMA starts from the weights
         twin = key.removeprefix("ema_") if key.startswith("ema_model.") else None
         if twin and key not in copied and twin in copied:
@@ -94,6 +97,21 @@ def _widened_conditioning(old: dict, new: dict, old_model, new_model, skip: dict
         elif key.endswith("cond_encoder.1.weight") and new[key].shape[-1] - value.shape[-1] == n_new - n_old:
             emb = value.shape[-1] - n_old  # the diffusion-step embedding comes first
             out[key] = torch.cat([value[:, :emb], remap(value[:, emb:], n_new)], dim=-1)
+    return out
+
+
+def _widened_encoder_output(old: dict, new: dict, skip: dict) -> dict:
+    """The costmap encoder's output layer grown to more features: the trained rows first, the
+    new rows at their initialisation (the U-Net gives them zero weight, see above)."""
+    out = {}
+    for key in new:
+        if key in skip or key not in old or not key.endswith(("costmap_encoder.out.weight", "costmap_encoder.out.bias")):
+            continue
+        value, grown = old[key], new[key].clone()
+        if grown.shape[1:] != value.shape[1:] or grown.shape[0] < value.shape[0]:
+            continue
+        grown[: value.shape[0]] = value
+        out[key] = grown
     return out
 
 
