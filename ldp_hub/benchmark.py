@@ -83,6 +83,15 @@ class BenchmarkConfig:
         return [c.tolist() for c in np.array_split(seeds, self.chunks)]
 
 
+def sim_options_note(options: dict) -> str:
+    """The table header's word on the simulator: empty with the defaults, else the options, so
+    that a table measured in other settings (e.g. the original's) says so."""
+    if not options:
+        return ""
+    listed = ", ".join(f"{k}={v}" for k, v in sorted(options.items()))
+    return f" Simulator options: {listed} (the defaults otherwise)."
+
+
 def make_bench_env(cfg: BenchmarkConfig, scenario: str):
     from .recorder import make_env
 
@@ -301,6 +310,7 @@ def write_outputs(cfg: BenchmarkConfig, jobs: list[JobResult], wall_s: float) ->
               "and SPL (Anderson et al. 2018): bootstrap 95% intervals."
               + (f" Each (policy, scenario) ran as {cfg.chunks} seed chunks; its wall time runs from the first"
                  " chunk's start to the last one's end." if cfg.chunks > 1 else "")
+              + sim_options_note(cfg.sim_options)
               + (" " + PAPER_NOTE if cfg.split == "test" else "") + "\n")
     ratio_table, ratios = plan_ratio_table({(p, sc): summary[p][sc] for p in cfg.policies for sc in cfg.scenarios},
                                            cfg.policies, cfg.scenarios, {p: p for p in cfg.policies})

@@ -148,6 +148,7 @@ def test_sim_options_reach_every_env_and_the_results(tmp_path):
     benchmark.run(config(tmp_path, sim_options={"n_substeps": 1, "max_steps": 5}))
     payload = json.loads((tmp_path / "results.json").read_text())
     assert payload["config"]["sim_options"] == {"n_substeps": 1, "max_steps": 5}
+    assert "Simulator options: max_steps=5, n_substeps=1 (the defaults otherwise)." in (tmp_path / "table.md").read_text()
     with open(tmp_path / "episodes.csv") as f:
         assert all(float(row["time_s"]) <= 5 * 0.4 + 1e-9 for row in csv.DictReader(f))
     with pytest.raises(ValueError, match=r"unknown simulator option\(s\) \['beams'\]"):
@@ -248,6 +249,13 @@ def test_combine_recomputes_the_tables_of_separate_runs(tmp_path):
     (tmp_path / "g" / "results.json").write_text(json.dumps(meta))
     with pytest.raises(ValueError, match=r"ran with different settings \['horizon'"):
         combine.combine(combine.CombineConfig(runs=[str(tmp_path / "b"), str(tmp_path / "g")], output_dir=tmp_path / "i"))
+    meta["config"]["sim_options"] = {"n_substeps": 1}  # another simulator setting: never one table
+    (tmp_path / "g" / "results.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match=r"different simulator options .*'n_substeps': 1"):
+        combine.combine(combine.CombineConfig(runs=[str(tmp_path / "b"), str(tmp_path / "g")], output_dir=tmp_path / "i"))
+    combine.combine(combine.CombineConfig(runs=[str(tmp_path / "g")], output_dir=tmp_path / "m"))
+    assert "Simulator options: n_substeps=1 (the defaults otherwise)." in (tmp_path / "m" / "table.md").read_text()
+    assert json.loads((tmp_path / "m" / "results.json").read_text())["sim_options"] == {"n_substeps": 1}
     with pytest.raises(ValueError, match="in two runs"):
         combine.combine(combine.CombineConfig(runs=[str(tmp_path / "a"), str(tmp_path / "a")], output_dir=tmp_path / "e"))
     assert combine.main([f"--runs=[{tmp_path / 'nothing'}]", f"--output_dir={tmp_path / 'f'}"]) == 2
