@@ -65,7 +65,10 @@ class BenchmarkConfig:
             raise ValueError("--policies is empty; give at least one policy spec")
         from lerobot_env_ldp import SimParams
 
-        SimParams.from_options(**self.sim_options)  # names an unknown option and lists the valid ones
+        try:
+            SimParams.from_options(**self.sim_options)
+        except ValueError as err:
+            raise ValueError(f"--sim_options: {err}") from None
         for sc in self.scenarios:
             check_scenario(sc)
         check_split(self.split)

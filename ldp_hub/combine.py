@@ -71,6 +71,7 @@ def combine(cfg: CombineConfig) -> dict:
     sims = {str(run): meta["config"].get("sim_options") or {} for run, meta, _ in runs}
     if len({json.dumps(v, sort_keys=True) for v in sims.values()}) != 1:
         raise ValueError(f"the runs use different simulator options {sims}; combine runs of one simulator setting")
+    sim_options = next(iter(sims.values()))
     episodes: dict[tuple[str, str], list[EpisodeResult]] = {}
     recorded: dict[tuple[str, str], dict] = {}
     for run, meta, rows in runs:
@@ -119,7 +120,7 @@ def combine(cfg: CombineConfig) -> dict:
     lines = [f"Split {split}; combined from {len(runs)} benchmark runs"
              + (" on the seeds all of them played" if cfg.seeds_in_common else "")
              + ". Rates: Wilson 95% intervals; time (successes only) and SPL: bootstrap 95% intervals."
-             + sim_options_note(next(iter(sims.values())))
+             + sim_options_note(sim_options)
              + (" " + PAPER_NOTE if with_paper else ""), "",
              "### success % by scenario", "",
              success_table(summary, scenarios, policies, cfg.names or policies, with_paper), ""]
@@ -150,7 +151,7 @@ def combine(cfg: CombineConfig) -> dict:
     cfg.output_dir.mkdir(parents=True, exist_ok=True)
     (cfg.output_dir / "table.md").write_text("\n".join(lines) + "\n")
     (cfg.output_dir / "results.json").write_text(json.dumps({"runs": cfg.runs, "seeds_in_common": cfg.seeds_in_common,
-                                                             "sim_options": next(iter(sims.values())),
+                                                             "sim_options": sim_options,
                                                              "results": summary}, indent=2))
     return summary
 

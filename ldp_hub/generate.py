@@ -142,7 +142,7 @@ class GenerateConfig:
 
         try:
             SimParams.from_options(**self.sim_options)
-        except (ValueError, TypeError) as err:
+        except ValueError as err:
             raise GenerateError(f"--sim_options: {err}") from None
         if self.driver is not None:
             if self.keep != "all":

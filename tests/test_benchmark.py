@@ -151,8 +151,10 @@ def test_sim_options_reach_every_env_and_the_results(tmp_path):
     assert "Simulator options: max_steps=5, n_substeps=1 (the defaults otherwise)." in (tmp_path / "table.md").read_text()
     with open(tmp_path / "episodes.csv") as f:
         assert all(float(row["time_s"]) <= 5 * 0.4 + 1e-9 for row in csv.DictReader(f))
-    with pytest.raises(ValueError, match=r"unknown simulator option\(s\) \['beams'\]"):
+    with pytest.raises(ValueError, match=r"--sim_options: unknown simulator option\(s\) \['beams'\]"):
         benchmark.run(config(tmp_path / "bad", sim_options={"beams": 2000}))
+    with pytest.raises(ValueError, match=r"--sim_options: invalid simulator option value\(s\) in \{'max_steps': 'long'\}"):
+        benchmark.run(config(tmp_path / "bad", sim_options={"max_steps": "long"}))
     assert benchmark.make_bench_env(config(tmp_path, sim_options={"n_substeps": 1}), "maze").unwrapped.params.n_substeps == 1
 
 

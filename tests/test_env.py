@@ -241,6 +241,10 @@ def test_bad_configuration_lists_the_valid_choices():
         LDPNavEnv("static", n_lasers=10)
     with pytest.raises(ValueError, match="n_beams"):
         LDPNavEnv("static", n_beams=0)
+    with pytest.raises(ValueError, match=r"invalid simulator option value\(s\) in \{'max_steps': 'long'\}"):
+        LDPNavEnv("static", max_steps="long")
+    with pytest.raises(ValueError, match="invalid simulator option value.*'reward'"):
+        LDPNavEnv("static", reward={"bonus": 1.0})
     env = LDPNavEnv("static")
     with pytest.raises(ValueError, match="unknown reset option.*'episode'.*episode_index"):
         env.reset(options={"episode": 3})

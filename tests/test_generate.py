@@ -305,6 +305,7 @@ def test_corrupt_staged_file_is_quarantined_and_recomputed(one_run, tmp_path):
     ({"driver": "no/such/folder", "keep": "all"}, "--driver: unknown policy 'no/such/folder'"),
     ({"driver": "expert:global", "keep": "all"}, "a driver must be a LeRobot checkpoint"),
     ({"sim_options": "{beams: 2000}"}, "--sim_options: unknown simulator option(s) ['beams']"),
+    ({"sim_options": "{max_steps: long}"}, "--sim_options: invalid simulator option value(s) in {'max_steps': 'long'}"),
 ])
 def test_bad_options(tmp_path, capsys, override, needle):
     root = tmp_path / "ds"

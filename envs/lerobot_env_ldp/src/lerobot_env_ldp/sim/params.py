@@ -111,13 +111,18 @@ class SimParams:
 
     @classmethod
     def from_options(cls, **options) -> "SimParams":
-        """Build from keyword options, naming any unknown one and listing the valid ones."""
+        """Build from keyword options, naming any unknown one and listing the valid ones; a value
+        of the wrong type (e.g. max_steps='long') is a ValueError too, naming the options."""
         valid = cls.option_names()
         unknown = sorted(set(options) - set(valid))
         if unknown:
             raise ValueError(f"unknown simulator option(s) {unknown}; valid options: {valid}")
-        if isinstance(options.get("reward"), dict):
-            options["reward"] = RewardParams(**options["reward"])
-        if "path_keep" in options:
-            options["path_keep"] = tuple(options["path_keep"])
-        return cls(**options)
+        given = dict(options)
+        try:
+            if isinstance(options.get("reward"), dict):
+                options["reward"] = RewardParams(**options["reward"])
+            if "path_keep" in options:
+                options["path_keep"] = tuple(options["path_keep"])
+            return cls(**options)
+        except TypeError as err:
+            raise ValueError(f"invalid simulator option value(s) in {given}: {err}") from None
