@@ -2,8 +2,8 @@
 
 Episodes and determinism
     A run is a list of *slots*: for each scenario (in the order given), each preference (in
-    the order given), slot k = 0 .. episodes-1. Attempt j of slot k of (scenario, preference)
-    plays train-split episode
+    the order given), slot k = first_slot .. first_slot + episodes - 1 (first_slot is 0 unless
+    set). Attempt j of slot k of (scenario, preference) plays train-split episode
         index = PREFERENCE_ID[preference] + 2 * (k + j * ATTEMPT_STRIDE),   ATTEMPT_STRIDE = 2**20
     (local: even indices, global: odd ones, so the two preferences never share an episode;
     first attempts are 0, 2, 4, ... / 1, 3, 5, ...; replacements of slot k come from its own
@@ -82,6 +82,9 @@ class GenerateConfig:
     scenarios: list[str] = field(default_factory=lambda: ["static", "dynamic", "maze"])
     preferences: list[str] = field(default_factory=lambda: list(PREFERENCES))
     episodes: int = 1000  # kept episodes per (scenario, preference)
+    # slot k of each (scenario, preference) runs from first_slot to first_slot + episodes - 1: a
+    # later generation with first_slot=N adds episodes that no run with episodes <= N played
+    first_slot: int = 0
     root: str = "outputs/datasets/ldp_nav"
     repo_id: str = "ldp-hub/ldp_nav"
     workers: int = 1
@@ -124,8 +127,11 @@ class GenerateConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value <= 0:
                 raise GenerateError(f"--{name} must be a positive integer, got {value!r}")
-        if self.episodes >= ATTEMPT_STRIDE:
-            raise GenerateError(f"--episodes must be below {ATTEMPT_STRIDE}, got {self.episodes}")
+        if not isinstance(self.first_slot, int) or self.first_slot < 0:
+            raise GenerateError(f"--first_slot must be a non-negative integer, got {self.first_slot!r}")
+        if self.first_slot + self.episodes >= ATTEMPT_STRIDE:
+            raise GenerateError(f"--first_slot + --episodes must be below {ATTEMPT_STRIDE}, "
+                                f"got {self.first_slot} + {self.episodes}")
         if not 0 <= self.shard_index < self.num_shards:
             raise GenerateError(f"--shard_index must be in [0, {self.num_shards}), got {self.shard_index}")
         if self.keep not in KEEP_MODES:
@@ -165,6 +171,7 @@ class GenerateConfig:
             # only when set, so that datasets written before the field existed still resume
             **({"expert_options": dict(self.expert_options)} if self.expert_options else {}),
             **({"driver": self.driver} if self.driver else {}),
+            **({"first_slot": self.first_slot} if self.first_slot else {}),
             **({"sim_options": dict(self.sim_options)} if self.sim_options else {}),
         }
 
@@ -176,7 +183,8 @@ def episode_index(preference: str, slot: int, attempt: int) -> int:
 
 
 def all_slots(cfg: GenerateConfig) -> list[tuple[str, str, int]]:
-    return [(s, p, k) for s in cfg.scenarios for p in cfg.preferences for k in range(cfg.episodes)]
+    slots = range(cfg.first_slot, cfg.first_slot + cfg.episodes)
+    return [(s, p, k) for s in cfg.scenarios for p in cfg.preferences for k in slots]
 
 
 def shard_range(total: int, num_shards: int, shard_index: int) -> tuple[int, int]:

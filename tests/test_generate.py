@@ -210,6 +210,22 @@ def test_keep_all_records_outcomes(tmp_path):
     assert bool(t["next.success"].to_numpy()[-1]) == (e["outcome"] == "success")
 
 
+def test_first_slot_plays_the_slots_after_an_earlier_generation(tmp_path):
+    """--first_slot=N continues a generation of N episodes: its slot k is the slot k that a run
+    with more episodes plays (the same episode and frames), and it is a content option."""
+    small = {"scenarios": ["maze"], "preferences": ["global"], "keep": "all", "sim_options": "{max_steps: 6}"}
+    both = make_dataset(tmp_path / "both", episodes=2, **small)
+    later = make_dataset(tmp_path / "later", episodes=1, first_slot=1, **small)
+    (e,) = sidecar(later)["episodes"]
+    assert e["k"] == 1 and e["env_episode_index"] == gen.episode_index("global", 1, 0)
+    assert e["env_episode_index"] == sidecar(both)["episodes"][1]["env_episode_index"]
+    assert sidecar(later)["options"]["first_slot"] == 1
+    tb, tl = read_tables(both, "data"), read_tables(later, "data")
+    n = e["length"]
+    np.testing.assert_array_equal(tl["action"].to_numpy(zero_copy_only=False).tolist(),
+                                  tb["action"].to_numpy(zero_copy_only=False)[-n:].tolist())
+
+
 def test_replacement_rule():
     # local even, global odd, private per-slot sequences, no collisions between slots
     seen = {(p, k, j): gen.episode_index(p, k, j) for p in ("local", "global") for k in range(50) for j in range(5)}
@@ -297,6 +313,8 @@ def test_corrupt_staged_file_is_quarantined_and_recomputed(one_run, tmp_path):
     ({"episodes": 0}, "--episodes must be a positive integer, got 0"),
     ({"episodes": -3}, "--episodes must be a positive integer, got -3"),
     ({"workers": 0}, "--workers must be a positive integer"),
+    ({"first_slot": -1}, "--first_slot must be a non-negative integer, got -1"),
+    ({"first_slot": 2**20}, "--first_slot + --episodes must be below 1048576, got 1048576 + 1"),
     ({"keep": "some"}, "unknown --keep='some'"),
     ({"num_shards": 2, "shard_index": 2}, "--shard_index must be in [0, 2)"),
     ({"expert": "sac"}, "unknown expert 'sac'"),
