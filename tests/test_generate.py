@@ -210,7 +210,7 @@ def test_keep_all_records_outcomes(tmp_path):
     assert bool(t["next.success"].to_numpy()[-1]) == (e["outcome"] == "success")
 
 
-def test_first_slot_plays_the_slots_after_an_earlier_generation(tmp_path):
+def test_first_slot_plays_the_slots_after_an_earlier_generation(tmp_path, capsys):
     """--first_slot=N continues a generation of N episodes: its slot k is the slot k that a run
     with more episodes plays (the same episode and frames), and it is a content option."""
     small = {"scenarios": ["maze"], "preferences": ["global"], "keep": "all", "sim_options": "{max_steps: 6}"}
@@ -224,6 +224,8 @@ def test_first_slot_plays_the_slots_after_an_earlier_generation(tmp_path):
     n = e["length"]
     np.testing.assert_array_equal(tl["action"].to_numpy(zero_copy_only=False).tolist(),
                                   tb["action"].to_numpy(zero_copy_only=False)[-n:].tolist())
+    assert gen.main(generate_args(later, episodes=1, first_slot=2, resume=True, **small)) == gen.EXIT_USAGE
+    assert "first_slot" in capsys.readouterr().err
 
 
 def test_replacement_rule():
