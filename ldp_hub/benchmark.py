@@ -63,12 +63,9 @@ class BenchmarkConfig:
     def validate(self) -> None:
         if not self.policies:
             raise ValueError("--policies is empty; give at least one policy spec")
-        from lerobot_env_ldp import SimParams
+        from .recorder import check_sim_options
 
-        try:
-            SimParams.from_options(**self.sim_options)
-        except ValueError as err:
-            raise ValueError(f"--sim_options: {err}") from None
+        check_sim_options(self.sim_options)
         for sc in self.scenarios:
             check_scenario(sc)
         check_split(self.split)

@@ -144,12 +144,12 @@ class GenerateConfig:
             make_expert(self.expert, PREFERENCES[0], **self.expert_options)
         except ValueError as err:
             raise GenerateError(str(err)) from None
-        from lerobot_env_ldp import SimParams
+        from .recorder import check_sim_options
 
         try:
-            SimParams.from_options(**self.sim_options)
+            check_sim_options(self.sim_options)
         except ValueError as err:
-            raise GenerateError(f"--sim_options: {err}") from None
+            raise GenerateError(str(err)) from None
         if self.driver is not None:
             if self.keep != "all":
                 raise GenerateError(f"--driver={self.driver!r} needs --keep=all (got --keep={self.keep}): "

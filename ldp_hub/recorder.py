@@ -20,7 +20,7 @@ import gymnasium as gym
 import numpy as np
 
 import lerobot_env_ldp  # noqa: F401  (registers the gym ids)
-from lerobot_env_ldp import GYM_IDS
+from lerobot_env_ldp import GYM_IDS, SimParams
 
 
 OUTCOMES = ("success", "collision", "stuck")
@@ -51,6 +51,15 @@ def make_env(scenario: str, split: str = "train", render_mode: str | None = None
     if scenario not in GYM_IDS:
         raise ValueError(f"unknown scenario {scenario!r}; valid scenarios: {sorted(GYM_IDS)}")
     return gym.make(GYM_IDS[scenario], split=split, render_mode=render_mode, disable_env_checker=True, **sim_options)
+
+
+def check_sim_options(options: dict) -> None:
+    """Refuse unknown or wrongly typed simulator options, naming the --sim_options flag that
+    the benchmark and the generator share."""
+    try:
+        SimParams.from_options(**options)
+    except ValueError as err:
+        raise ValueError(f"--sim_options: {err}") from None
 
 
 class PolicyDriver:
