@@ -92,6 +92,8 @@ def test_config_defaults_follow_the_original():
         ({"cond_dropout_prob": 1.0}, "cond_dropout_prob=1.0 must be in [0, 1)"),
         ({"costmap_encoder": "vit"}, "costmap_encoder='vit' is not one of"),
         ({"use_costmap": False, "use_goal": False, "use_global_path": False}, "at least one condition"),
+        ({"near_field_crop": -2}, "near_field_crop=-2 must be >= 0 (0: off)"),
+        ({"near_field_crop": 24, "use_costmap": False}, "near_field_crop=24 needs use_costmap=true"),
     ],
 )
 def test_config_refuses_bad_values(overrides, message):
@@ -505,6 +507,23 @@ def test_small_cnn_pooling_options(pooling):
         assert enc.out.in_features == policy.config.small_cnn_channels[-1] * policy.config.small_cnn_grid**2
 
 
+def test_near_field_feature_sees_only_the_central_crop():
+    """near_field_crop: the extra feature changes with a pixel inside the central crop and not
+    with one outside it; the conditioning grows by near_field_dim per observation step."""
+    base, near = make_policy(), make_policy(near_field_crop=12, near_field_dim=8)
+    assert near.model.global_cond_dim == base.model.global_cond_dim + 2 * 8
+    enc = near.model.near_field_encoder
+    x = torch.ones(1, 3, 84, 84)
+    inside, outside = x.clone(), x.clone()
+    inside[..., 40, 45] = 0.0  # an obstacle pixel beside the footprint
+    outside[..., 10, 10] = 0.0  # one 4 m ahead and to the left
+    with torch.no_grad():
+        assert not torch.equal(enc(inside), enc(x))
+        assert torch.equal(enc(outside), enc(x))
+    with pytest.raises(ValueError, match="near_field_crop=90 is larger than the costmap 84 x 84"):
+        make_policy(near_field_crop=90)
+
+
 def test_warm_start_copies_matching_weights(tmp_path):
     from ldp_hub.pretrained.warm_start import WarmStartConfig, warm_start
 
@@ -521,7 +540,11 @@ def test_warm_start_copies_matching_weights(tmp_path):
 
 @pytest.mark.parametrize(
     ("overrides", "added_columns", "new_column"),
-    [({"use_motion_state": True}, 4, "step1/motion1"), ({"costmap_feature_dim": 40}, 48, "step1/costmap39")],
+    [
+        ({"use_motion_state": True}, 4, "step1/motion1"),
+        ({"costmap_feature_dim": 40}, 48, "step1/costmap39"),
+        ({"near_field_crop": 12, "near_field_dim": 8}, 16, "step1/nearfield7"),
+    ],
 )
 def test_warm_start_to_a_wider_conditioning_keeps_the_trained_function(tmp_path, overrides, added_columns, new_column):
     """Adding (speed, steering) to the conditioning, or widening the costmap feature: the
@@ -532,7 +555,7 @@ def test_warm_start_to_a_wider_conditioning_keeps_the_trained_function(tmp_path,
     old = make_policy()
     old.save_pretrained(tmp_path / "old")
     report = warm_start(WarmStartConfig(checkpoint=tmp_path / "old", output=tmp_path / "new", overrides=overrides))
-    assert report["fresh"] == []
+    assert all(".near_field_encoder." in k for k in report["fresh"]) and (bool(report["fresh"]) == ("near_field_crop" in overrides))
     new = LdpPolicy.from_pretrained(tmp_path / "new")
     assert all(getattr(new.config, k) == v for k, v in overrides.items())
     assert new.model.global_cond_dim == old.model.global_cond_dim + added_columns

@@ -100,6 +100,15 @@ class LdpConfig(PreTrainedConfig):
     # was blind to obstacles; the grid keeps where the obstacles are.
     small_cnn_pooling: str = "grid"
     small_cnn_grid: int = 6
+    # Near field (a departure, off by default: 0 is the original's single costmap feature). With
+    # near_field_crop = N > 0 the central N x N pixels of each costmap (the footprint and what
+    # lies around it) also go, at full resolution, through a small MLP to a near_field_dim-d
+    # feature, conditioned on beside the costmap feature. A linear probe on the 16-d costmap
+    # feature of the stage 9 weights told whether an obstacle lies within 0.3 m behind the
+    # bumper no better than chance (91% with 91% negatives); one on the raw 24 x 24 crop, 97%.
+    near_field_crop: int = 0
+    near_field_dim: int = 32
+    near_field_hidden: int = 128
 
     # U-Net (lerobot's DiffusionConditionalUnet1d).
     unet_size: str = "small"  # "small" | "original" | "custom" (then down_dims is required)
@@ -241,6 +250,13 @@ class LdpConfig(PreTrainedConfig):
             e.append("costmap_feature_dim and spatial_softmax_num_keypoints must be >= 1.")
         if self.small_cnn_pooling not in ("grid", "spatial_softmax"):
             e.append(f"small_cnn_pooling={self.small_cnn_pooling!r} is not one of ['grid', 'spatial_softmax'].")
+        if self.near_field_crop < 0 or self.near_field_dim < 1 or self.near_field_hidden < 1:
+            e.append(
+                f"near_field_crop={self.near_field_crop} must be >= 0 (0: off), near_field_dim={self.near_field_dim} "
+                f"and near_field_hidden={self.near_field_hidden} >= 1."
+            )
+        if self.near_field_crop and not self.use_costmap:
+            e.append(f"near_field_crop={self.near_field_crop} needs use_costmap=true (the crop is the costmap's).")
         if self.small_cnn_grid < 1:
             e.append(f"small_cnn_grid={self.small_cnn_grid} must be >= 1.")
         if not self.small_cnn_channels or any(c < 1 for c in self.small_cnn_channels):
@@ -373,6 +389,10 @@ class LdpConfig(PreTrainedConfig):
                 raise ValueError(
                     f"{self.costmap_key!r} has shape {shape}; expected (C, H, W)"
                     + (" with C = 3 for the resnet18 encoder." if self.costmap_encoder == "resnet18" else ".")
+                )
+            if self.near_field_crop > min(shape[1:]):
+                raise ValueError(
+                    f"near_field_crop={self.near_field_crop} is larger than the costmap {shape[1]} x {shape[2]}."
                 )
         if self.use_goal or self.use_motion_state:
             need = self.goal_dim + (2 if self.use_motion_state else 0)  # motion state follows the goal

@@ -106,6 +106,23 @@ class SmallCostmapEncoder(nn.Module):
         return self.out(torch.flatten(self.pool(self.backbone(x)), start_dim=1))
 
 
+class NearFieldEncoder(nn.Module):
+    """The central crop x crop pixels of the costmap (the footprint and its surroundings) at full
+    resolution, flattened, through a one-hidden-layer MLP: the pooled costmap feature blurs the
+    few pixels between the bumpers and a close obstacle, which decide whether a plan collides."""
+
+    def __init__(self, image_shape: tuple[int, ...], crop: int, hidden: int, feature_dim: int):
+        super().__init__()
+        h, w = image_shape[1:]
+        self.rows = slice((h - crop) // 2, (h - crop) // 2 + crop)
+        self.cols = slice((w - crop) // 2, (w - crop) // 2 + crop)
+        self.mlp = nn.Sequential(nn.Linear(crop * crop, hidden), nn.Mish(), nn.Linear(hidden, feature_dim))
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = x[..., self.rows, self.cols].mean(dim=1) * 2.0 - 1.0  # [0, 1] levels -> [-1, 1]
+        return self.mlp(torch.flatten(x, start_dim=1))
+
+
 class ResNetCostmapEncoder(nn.Module):
     """The original's encoder: ResNet-18 (no pretrained weights) with GroupNorm, spatial softmax,
     then a linear projection to `feature_dim` (lerobot's DiffusionRgbEncoder, reused)."""
@@ -158,6 +175,10 @@ class LdpModel(nn.Module):
             else:
                 self.costmap_encoder = ResNetCostmapEncoder(
                     config.costmap_key, shape, config.spatial_softmax_num_keypoints, config.costmap_feature_dim
+                )
+            if config.near_field_crop:
+                self.near_field_encoder = NearFieldEncoder(
+                    shape, config.near_field_crop, config.near_field_hidden, config.near_field_dim
                 )
         per_step = sum(width for _, width in self.condition_parts())
         self.cond_dim_per_step = per_step
@@ -234,6 +255,8 @@ class LdpModel(nn.Module):
             img = batch[c.costmap_key]
             b, s = img.shape[:2]
             parts.append(self._compiled("costmap_encoder")(img.flatten(0, 1)).unflatten(0, (b, s)))
+            if c.near_field_crop:
+                parts.append(self.near_field_encoder(img.flatten(0, 1)).unflatten(0, (b, s)))
         if c.use_goal:
             parts.append(batch[c.state_key][..., : c.goal_dim])
         if c.use_motion_state:
@@ -249,6 +272,8 @@ class LdpModel(nn.Module):
         parts: list[tuple[str, int]] = []
         if c.use_costmap:
             parts.append(("costmap", c.costmap_feature_dim))
+            if c.near_field_crop:
+                parts.append(("nearfield", c.near_field_dim))
         if c.use_goal:
             parts.append(("goal", c.goal_dim))
         if c.use_motion_state:
