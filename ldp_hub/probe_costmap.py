@@ -1,0 +1,142 @@
+"""`ldp-hub probe-costmap`: does a checkpoint's costmap feature tell how close the obstacles are?
+
+At episode starts (train split, fresh seeds) it labels each costmap with the gap between the
+bumpers and the nearest obstacle straight behind and straight ahead (from the laser, within the
+footprint's width plus 0.1 m, capped at 1 m), and fits a ridge regression (a linear probe) from
+  - the checkpoint's costmap feature of that frame,
+  - its near-field feature, when the checkpoint has one (near_field_crop > 0),
+  - the raw central crop of the costmap (its obstacle pixels), the reference,
+on 70% of the frames. On the other 30% it reports R^2 and the accuracy of "gap below
+--threshold", beside the share of such frames (the accuracy of always answering "no"). Prints a
+Markdown table and writes JSON.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import draccus
+import numpy as np
+
+from lerobot_env_ldp import GYM_IDS
+from lerobot_env_ldp.sim.sensors import OBSTACLE, costmap_levels
+
+GAP_CAP = 1.0  # m: gaps beyond this count as 1 m
+SWATH_MARGIN = 0.1  # m beyond the footprint's half-width
+
+
+@dataclass
+class ProbeCostmapConfig:
+    checkpoint: str = "ldp_hub/pretrained/ldp"
+    scenarios: list[str] = field(default_factory=lambda: ["static", "maze"])
+    episodes: int = 1500  # starts per scenario
+    first_seed: int = 300000  # train-split seeds, beyond those of the shipped data and validation
+    crop: int = 24  # pixels per side of the raw-crop reference
+    threshold: float = 0.3  # m
+    ridge: float = 1.0
+    output: Path = Path("outputs/probe_costmap.json")
+
+    def validate(self) -> None:
+        unknown = [s for s in self.scenarios if s not in GYM_IDS]
+        if unknown:
+            raise ValueError(f"unknown scenario(s) {unknown}; valid: {sorted(GYM_IDS)}")
+        if self.episodes < 10:
+            raise ValueError(f"--episodes must be at least 10 (a 70/30 split), got {self.episodes}")
+        if not 0 < self.crop <= 84:
+            raise ValueError(f"--crop must be in [1, 84] pixels, got {self.crop}")
+
+
+def bumper_gaps(ranges: np.ndarray, length: float, width: float) -> tuple[float, float]:
+    """(behind, ahead): metres from the rear / front bumper to the nearest laser hit inside the
+    footprint's swath, capped at GAP_CAP."""
+    angles = np.arange(len(ranges)) * (2 * np.pi / len(ranges))
+    x, y = ranges * np.cos(angles), ranges * np.sin(angles)
+    swath = np.abs(y) <= width / 2 + SWATH_MARGIN
+    behind = -length / 2 - x[swath & (x < -length / 2)]
+    ahead = x[swath & (x > length / 2)] - length / 2
+    return tuple(min(GAP_CAP, float(g.min())) if g.size else GAP_CAP for g in (behind, ahead))
+
+
+def linear_probe(features: np.ndarray, target: np.ndarray, threshold: float, ridge: float) -> dict:
+    """Ridge regression fitted on the first 70% of rows, scored on the rest (R^2 is None where
+    the scored rows' target does not vary)."""
+    n = len(features)
+    split = int(0.7 * n)
+    a = np.hstack([features, np.ones((n, 1))])
+    w = np.linalg.solve(a[:split].T @ a[:split] + ridge * np.eye(a.shape[1]), a[:split].T @ target[:split])
+    pred, truth = a[split:] @ w, target[split:]
+    spread = float(((truth - truth.mean()) ** 2).sum())
+    r2 = 1.0 - float(((pred - truth) ** 2).sum()) / spread if spread > 0 else None  # None: constant target
+    return {
+        "r2": r2,
+        "accuracy": float(((pred < threshold) == (truth < threshold)).mean()),
+        "share_below": float((truth < threshold).mean()),
+    }
+
+
+def collect(cfg: ProbeCostmapConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Costmaps (N, 84, 84, 3) uint8 and gaps (N, 2) at the starts of the chosen episodes."""
+    import gymnasium as gym
+
+    images, gaps = [], []
+    for scenario in cfg.scenarios:
+        env = gym.make(GYM_IDS[scenario], split="train").unwrapped
+        p = env.params
+        for seed in range(cfg.first_seed, cfg.first_seed + cfg.episodes):
+            obs, _ = env.reset(seed=seed)
+            images.append(obs["pixels"]["costmap"])
+            gaps.append(bumper_gaps(env.last_ranges, p.robot_length, p.robot_width))
+        env.close()
+    return np.stack(images), np.array(gaps)
+
+
+def checkpoint_features(checkpoint: str, images: np.ndarray) -> dict[str, np.ndarray]:
+    import torch
+    from lerobot.utils.import_utils import register_third_party_plugins
+
+    register_third_party_plugins()
+    from lerobot_policy_ldp import LdpPolicy
+
+    model = LdpPolicy.from_pretrained(checkpoint).eval().model
+    x = torch.from_numpy(images).permute(0, 3, 1, 2).float() / 255.0  # as LeRobot feeds images
+    encoders = {"costmap feature": model.costmap_encoder}
+    if model.config.near_field_crop:
+        encoders["near-field feature"] = model.near_field_encoder
+    with torch.no_grad():
+        return {name: torch.cat([enc(x[i : i + 256]) for i in range(0, len(x), 256)]).numpy()
+                for name, enc in encoders.items()}
+
+
+def _cell(score: dict) -> str:
+    r2 = "-" if score["r2"] is None else f"{score['r2']:.2f}"
+    return f"{r2} / {100 * score['accuracy']:.1f}% / {100 * score['share_below']:.1f}%"
+
+
+def run(cfg: ProbeCostmapConfig) -> dict:
+    cfg.validate()
+    images, gaps = collect(cfg)
+    inputs = checkpoint_features(cfg.checkpoint, images)
+    lo = (84 - cfg.crop) // 2
+    crop = costmap_levels(images)[:, lo : lo + cfg.crop, lo : lo + cfg.crop] == OBSTACLE
+    inputs[f"raw {cfg.crop} x {cfg.crop} crop"] = crop.reshape(len(crop), -1).astype(np.float64)
+    rows = {name: {side: linear_probe(x.astype(np.float64), gaps[:, j], cfg.threshold, cfg.ridge)
+                   for j, side in enumerate(("behind", "ahead"))}
+            for name, x in inputs.items()}
+    result = {"config": {**cfg.__dict__, "output": str(cfg.output)}, "frames": len(images), "probes": rows}
+    cfg.output.parent.mkdir(parents=True, exist_ok=True)
+    cfg.output.write_text(json.dumps(result, indent=2))
+    print(f"Linear probes on {len(images)} starts ({', '.join(cfg.scenarios)}); gap below {cfg.threshold} m:\n")
+    print("| input | behind: R^2 / accuracy / share below | ahead: R^2 / accuracy / share below |")
+    print("|---|---|---|")
+    for name, sides in rows.items():
+        cells = [_cell(s) for s in sides.values()]
+        print(f"| {name} | {cells[0]} | {cells[1]} |")
+    print(f"\nJSON: {cfg.output}")
+    return result
+
+
+def main(argv: list[str]) -> int:
+    run(draccus.parse(ProbeCostmapConfig, args=argv))
+    return 0

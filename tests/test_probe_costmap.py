@@ -1,0 +1,50 @@
+"""`ldp-hub probe-costmap`: the bumper-gap labels, the probe's scores, and a small run."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from ldp_hub.pretrained import PRETRAINED_LDP
+from ldp_hub.probe_costmap import GAP_CAP, ProbeCostmapConfig, bumper_gaps, linear_probe, run
+
+
+def test_bumper_gaps_measure_from_the_bumpers_inside_the_swath():
+    ranges = np.full(360, 10.0)
+    ranges[180] = 0.8  # straight behind: 0.3 m from the rear bumper of a 1.0 m robot
+    ranges[90] = 0.4  # to the left, outside the swath: not a gap behind or ahead
+    ranges[5] = 1.2  # ahead, 0.105 m to the left (inside the 0.45 m half-swath): 0.7 m from the front bumper
+    behind, ahead = bumper_gaps(ranges, length=1.0, width=0.7)
+    assert behind == pytest.approx(0.3)
+    assert ahead == pytest.approx(1.2 * np.cos(np.radians(5)) - 0.5)
+    assert bumper_gaps(np.full(360, 10.0), 1.0, 0.7) == (GAP_CAP, GAP_CAP)
+
+
+def test_linear_probe_scores_a_linear_target_perfectly_and_noise_poorly():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(400, 5))
+    exact = linear_probe(x, 0.5 + 0.1 * x[:, 0], threshold=0.5, ridge=1e-6)
+    assert exact["r2"] == pytest.approx(1.0) and exact["accuracy"] == 1.0
+    noise = linear_probe(x, rng.normal(size=400), threshold=0.0, ridge=1e-6)
+    assert noise["r2"] < 0.1 and 0.3 < noise["share_below"] < 0.7
+
+
+def test_bad_options_are_refused():
+    with pytest.raises(ValueError, match=r"unknown scenario\(s\) \['forest'\]"):
+        ProbeCostmapConfig(scenarios=["forest"]).validate()
+    with pytest.raises(ValueError, match=r"--episodes must be at least 10 \(a 70/30 split\), got 3"):
+        ProbeCostmapConfig(episodes=3).validate()
+
+
+@pytest.mark.skipif(not (PRETRAINED_LDP / "config.json").exists(), reason="no shipped checkpoint in this checkout")
+def test_small_run_writes_every_probe(tmp_path, capsys):
+    out = tmp_path / "probe.json"
+    result = run(ProbeCostmapConfig(checkpoint=str(PRETRAINED_LDP), scenarios=["static"], episodes=20, output=out))
+    assert json.loads(out.read_text())["frames"] == 20 == result["frames"]
+    assert set(result["probes"]) == {"costmap feature", "raw 24 x 24 crop"}
+    for sides in result["probes"].values():
+        assert set(sides) == {"behind", "ahead"}
+        assert all(0.0 <= s["accuracy"] <= 1.0 and (s["r2"] is None or np.isfinite(s["r2"])) for s in sides.values())
+    assert "| raw 24 x 24 crop |" in capsys.readouterr().out
