@@ -109,14 +109,22 @@ class SmallCostmapEncoder(nn.Module):
 class NearFieldEncoder(nn.Module):
     """The central crop x crop pixels of the costmap (the footprint and its surroundings) at full
     resolution, flattened, through a one-hidden-layer MLP: the pooled costmap feature blurs the
-    few pixels between the bumpers and a close obstacle, which decide whether a plan collides."""
+    few pixels between the bumpers and a close obstacle, which decide whether a plan collides.
+
+    The output is layer-normalised. Without it the features started about 8 times smaller than
+    the trained costmap feature, and since Adam moves every weight by about the learning rate,
+    the U-Net's zero-initialised columns for them grew that much slower: after 4000 steps
+    warm-started from the stage 9 weights they were 0.002 on average against the costmap
+    columns' 0.034 (stage 14)."""
 
     def __init__(self, image_shape: tuple[int, ...], crop: int, hidden: int, feature_dim: int):
         super().__init__()
         h, w = image_shape[1:]
         self.rows = slice((h - crop) // 2, (h - crop) // 2 + crop)
         self.cols = slice((w - crop) // 2, (w - crop) // 2 + crop)
-        self.mlp = nn.Sequential(nn.Linear(crop * crop, hidden), nn.Mish(), nn.Linear(hidden, feature_dim))
+        self.mlp = nn.Sequential(
+            nn.Linear(crop * crop, hidden), nn.Mish(), nn.Linear(hidden, feature_dim), nn.LayerNorm(feature_dim)
+        )
 
     def forward(self, x: Tensor) -> Tensor:
         x = x[..., self.rows, self.cols].mean(dim=1) * 2.0 - 1.0  # [0, 1] levels -> [-1, 1]
