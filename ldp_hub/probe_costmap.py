@@ -7,8 +7,13 @@ footprint's width plus 0.1 m, capped at 1 m), and fits a ridge regression (a lin
   - its near-field feature, when the checkpoint has one (near_field_crop > 0),
   - the raw central crop of the costmap (its obstacle pixels), the reference,
 on 70% of the frames. On the other 30% it reports R^2 and the accuracy of "gap below
---threshold", beside the share of such frames (the accuracy of always answering "no"). Prints a
-Markdown table and writes JSON.
+--threshold", beside the share of such frames (the accuracy of always answering "no").
+
+A feature the encoder computes is used only as far as the U-Net weighs it, so it also reports the
+mean absolute input weight of the U-Net's FiLM layers on each conditioning part (costmap,
+near field, goal, path): the columns of a part that a warm start added begin at zero. Both come
+from the weights that plan (the EMA ones where the checkpoint has them). Prints Markdown tables
+and writes JSON.
 """
 
 from __future__ import annotations
@@ -92,14 +97,34 @@ def collect(cfg: ProbeCostmapConfig) -> tuple[np.ndarray, np.ndarray]:
     return np.stack(images), np.array(gaps)
 
 
-def checkpoint_features(checkpoint: str, images: np.ndarray) -> dict[str, np.ndarray]:
-    import torch
+def load_sampling_model(checkpoint: str):
     from lerobot.utils.import_utils import register_third_party_plugins
 
     register_third_party_plugins()
     from lerobot_policy_ldp import LdpPolicy
 
-    model = LdpPolicy.from_pretrained(checkpoint).eval().model
+    return LdpPolicy.from_pretrained(checkpoint).eval().sampling_model
+
+
+def conditioning_weights(model) -> dict[str, float]:
+    """Mean |weight| of the FiLM layers' inputs per conditioning part ("costmap", "goal", ...),
+    over every layer, observation step and feature of the part."""
+    parts = [name.split("/")[1].rstrip("0123456789") for name in model.conditioning_layout()]
+    sums: dict[str, float] = {}
+    counts: dict[str, int] = {}
+    for key, weight in model.unet.state_dict().items():
+        if not key.endswith("cond_encoder.1.weight"):
+            continue
+        cond = weight[:, weight.shape[1] - len(parts) :].abs()  # the diffusion-step embedding comes first
+        for column, part in enumerate(parts):
+            sums[part] = sums.get(part, 0.0) + float(cond[:, column].sum())
+            counts[part] = counts.get(part, 0) + cond.shape[0]
+    return {part: sums[part] / counts[part] for part in sums}
+
+
+def checkpoint_features(model, images: np.ndarray) -> dict[str, np.ndarray]:
+    import torch
+
     x = torch.from_numpy(images).permute(0, 3, 1, 2).float() / 255.0  # as LeRobot feeds images
     encoders = {"costmap feature": model.costmap_encoder}
     if model.config.near_field_crop:
@@ -117,14 +142,17 @@ def _cell(score: dict) -> str:
 def run(cfg: ProbeCostmapConfig) -> dict:
     cfg.validate()
     images, gaps = collect(cfg)
-    inputs = checkpoint_features(cfg.checkpoint, images)
+    model = load_sampling_model(cfg.checkpoint)
+    inputs = checkpoint_features(model, images)
+    weights = conditioning_weights(model)
     lo = (84 - cfg.crop) // 2
     crop = costmap_levels(images)[:, lo : lo + cfg.crop, lo : lo + cfg.crop] == OBSTACLE
     inputs[f"raw {cfg.crop} x {cfg.crop} crop"] = crop.reshape(len(crop), -1).astype(np.float64)
     rows = {name: {side: linear_probe(x.astype(np.float64), gaps[:, j], cfg.threshold, cfg.ridge)
                    for j, side in enumerate(("behind", "ahead"))}
             for name, x in inputs.items()}
-    result = {"config": {**cfg.__dict__, "output": str(cfg.output)}, "frames": len(images), "probes": rows}
+    result = {"config": {**cfg.__dict__, "output": str(cfg.output)}, "frames": len(images), "probes": rows,
+              "film_input_weight": weights}
     cfg.output.parent.mkdir(parents=True, exist_ok=True)
     cfg.output.write_text(json.dumps(result, indent=2))
     print(f"Linear probes on {len(images)} starts ({', '.join(cfg.scenarios)}); gap below {cfg.threshold} m:\n")
@@ -133,6 +161,10 @@ def run(cfg: ProbeCostmapConfig) -> dict:
     for name, sides in rows.items():
         cells = [_cell(s) for s in sides.values()]
         print(f"| {name} | {cells[0]} | {cells[1]} |")
+    print("\nMean |FiLM input weight| of the U-Net per conditioning part:\n")
+    print("| " + " | ".join(weights) + " |")
+    print("|" + "---|" * len(weights))
+    print("| " + " | ".join(f"{w:.4f}" for w in weights.values()) + " |")
     print(f"\nJSON: {cfg.output}")
     return result
 

@@ -575,6 +575,19 @@ def test_warm_start_to_a_wider_conditioning_keeps_the_trained_function(tmp_path,
         torch.testing.assert_close(null_got, null_want)
 
 
+def test_conditioning_weights_see_the_zero_columns_of_a_warm_start(tmp_path):
+    """A warm-started near field: its FiLM columns start at zero, the trained parts keep theirs."""
+    from ldp_hub.pretrained.warm_start import WarmStartConfig, warm_start
+    from ldp_hub.probe_costmap import conditioning_weights, load_sampling_model
+
+    make_policy().save_pretrained(tmp_path / "old")
+    warm_start(WarmStartConfig(checkpoint=tmp_path / "old", output=tmp_path / "new",
+                               overrides={"near_field_crop": 12, "near_field_dim": 8}))
+    weights = conditioning_weights(load_sampling_model(str(tmp_path / "new")))
+    assert weights["nearfield"] == 0.0
+    assert all(weights[part] > 0 for part in ("costmap", "goal", "path"))
+
+
 def test_package_ships_ema_weights_and_inference_overrides(tmp_path):
     """The shipped folder: the EMA weights as the model (use_ema off), the processors, and the
     inference settings the card was measured with; network-changing overrides are refused."""

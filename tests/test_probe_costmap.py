@@ -47,4 +47,7 @@ def test_small_run_writes_every_probe(tmp_path, capsys):
     for sides in result["probes"].values():
         assert set(sides) == {"behind", "ahead"}
         assert all(0.0 <= s["accuracy"] <= 1.0 and (s["r2"] is None or np.isfinite(s["r2"])) for s in sides.values())
+    assert set(result["film_input_weight"]) == {"costmap", "goal", "path"}
+    assert all(w > 0 for w in result["film_input_weight"].values())
     assert "| raw 24 x 24 crop |" in capsys.readouterr().out
+
