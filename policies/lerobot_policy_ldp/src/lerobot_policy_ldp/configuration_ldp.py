@@ -105,7 +105,10 @@ class LdpConfig(PreTrainedConfig):
     # lies around it) also go, at full resolution, through a small MLP to a near_field_dim-d
     # feature, conditioned on beside the costmap feature. A linear probe on the 16-d costmap
     # feature of the stage 9 weights told whether an obstacle lies within 0.3 m behind the
-    # bumper no better than chance (91% with 91% negatives); one on the raw 24 x 24 crop, 97%.
+    # bumper no better than always answering "no" (91.1% right, 8.9% of starts have one); one on
+    # the raw 24 x 24 crop, 96.7% (`ldp-hub probe-costmap`). Warm-started from those weights
+    # (stages 14 and 15), the U-Net's zero-initialised weights on the near field had hardly grown
+    # after 8000 CPU steps: it needs a training from scratch to be tested.
     near_field_crop: int = 0
     near_field_dim: int = 32
     near_field_hidden: int = 128

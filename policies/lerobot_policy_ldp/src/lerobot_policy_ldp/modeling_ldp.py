@@ -111,11 +111,9 @@ class NearFieldEncoder(nn.Module):
     resolution, flattened, through a one-hidden-layer MLP: the pooled costmap feature blurs the
     few pixels between the bumpers and a close obstacle, which decide whether a plan collides.
 
-    The output is layer-normalised. Without it the features started about 8 times smaller than
-    the trained costmap feature, and since Adam moves every weight by about the learning rate,
-    the U-Net's zero-initialised columns for them grew that much slower: after 4000 steps
-    warm-started from the stage 9 weights they were 0.002 on average against the costmap
-    columns' 0.034 (stage 14)."""
+    The output is layer-normalised, so that its scale does not hang on the initialisation: without
+    it the features started about 8 times smaller than the trained costmap feature's (stage 14),
+    and Adam moves the U-Net's weights on them by about the learning rate whatever their scale."""
 
     def __init__(self, image_shape: tuple[int, ...], crop: int, hidden: int, feature_dim: int):
         super().__init__()
