@@ -50,7 +50,7 @@ class ProbeCostmapConfig:
         if self.episodes < 10:
             raise ValueError(f"--episodes must be at least 10 (a 70/30 split), got {self.episodes}")
         if not 0 < self.crop <= 84:
-            raise ValueError(f"--crop must be in [1, 84] pixels, got {self.crop}")
+            raise ValueError(f"--crop must be in [1, 84] pixels (the costmap's size), got {self.crop}")
 
 
 def bumper_gaps(ranges: np.ndarray, length: float, width: float) -> tuple[float, float]:
@@ -145,7 +145,7 @@ def run(cfg: ProbeCostmapConfig) -> dict:
     model = load_sampling_model(cfg.checkpoint)
     inputs = checkpoint_features(model, images)
     weights = conditioning_weights(model)
-    lo = (84 - cfg.crop) // 2
+    lo = (images.shape[1] - cfg.crop) // 2
     crop = costmap_levels(images)[:, lo : lo + cfg.crop, lo : lo + cfg.crop] == OBSTACLE
     inputs[f"raw {cfg.crop} x {cfg.crop} crop"] = crop.reshape(len(crop), -1).astype(np.float64)
     rows = {name: {side: linear_probe(x.astype(np.float64), gaps[:, j], cfg.threshold, cfg.ridge)
