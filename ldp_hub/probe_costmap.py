@@ -27,6 +27,9 @@ import numpy as np
 
 from lerobot_env_ldp import GYM_IDS
 from lerobot_env_ldp.sim.sensors import OBSTACLE, costmap_levels
+from lerobot_policy_ldp.modeling_ldp import central_crop
+
+from .recorder import make_env
 
 GAP_CAP = 1.0  # m: gaps beyond this count as 1 m
 SWATH_MARGIN = 0.1  # m beyond the footprint's half-width
@@ -49,8 +52,8 @@ class ProbeCostmapConfig:
             raise ValueError(f"unknown scenario(s) {unknown}; valid: {sorted(GYM_IDS)}")
         if self.episodes < 10:
             raise ValueError(f"--episodes must be at least 10 (a 70/30 split), got {self.episodes}")
-        if not 0 < self.crop <= 84:
-            raise ValueError(f"--crop must be in [1, 84] pixels (the costmap's size), got {self.crop}")
+        if self.crop < 1:
+            raise ValueError(f"--crop must be at least 1 pixel, got {self.crop}")
 
 
 def bumper_gaps(ranges: np.ndarray, length: float, width: float) -> tuple[float, float]:
@@ -83,11 +86,9 @@ def linear_probe(features: np.ndarray, target: np.ndarray, threshold: float, rid
 
 def collect(cfg: ProbeCostmapConfig) -> tuple[np.ndarray, np.ndarray]:
     """Costmaps (N, 84, 84, 3) uint8 and gaps (N, 2) at the starts of the chosen episodes."""
-    import gymnasium as gym
-
     images, gaps = [], []
     for scenario in cfg.scenarios:
-        env = gym.make(GYM_IDS[scenario], split="train").unwrapped
+        env = make_env(scenario, split="train").unwrapped
         p = env.params
         for seed in range(cfg.first_seed, cfg.first_seed + cfg.episodes):
             obs, _ = env.reset(seed=seed)
@@ -145,20 +146,23 @@ def run(cfg: ProbeCostmapConfig) -> dict:
     model = load_sampling_model(cfg.checkpoint)
     inputs = checkpoint_features(model, images)
     weights = conditioning_weights(model)
-    lo = (images.shape[1] - cfg.crop) // 2
-    crop = costmap_levels(images)[:, lo : lo + cfg.crop, lo : lo + cfg.crop] == OBSTACLE
+    size = images.shape[1]
+    if cfg.crop > size:
+        raise ValueError(f"--crop={cfg.crop} is larger than the costmap ({size} x {size} pixels)")
+    rows = cols = central_crop(size, cfg.crop)
+    crop = costmap_levels(images)[:, rows, cols] == OBSTACLE
     inputs[f"raw {cfg.crop} x {cfg.crop} crop"] = crop.reshape(len(crop), -1).astype(np.float64)
-    rows = {name: {side: linear_probe(x.astype(np.float64), gaps[:, j], cfg.threshold, cfg.ridge)
-                   for j, side in enumerate(("behind", "ahead"))}
-            for name, x in inputs.items()}
-    result = {"config": {**cfg.__dict__, "output": str(cfg.output)}, "frames": len(images), "probes": rows,
+    probes = {name: {side: linear_probe(x.astype(np.float64), gaps[:, j], cfg.threshold, cfg.ridge)
+                     for j, side in enumerate(("behind", "ahead"))}
+              for name, x in inputs.items()}
+    result = {"config": {**cfg.__dict__, "output": str(cfg.output)}, "frames": len(images), "probes": probes,
               "film_input_weight": weights}
     cfg.output.parent.mkdir(parents=True, exist_ok=True)
     cfg.output.write_text(json.dumps(result, indent=2))
     print(f"Linear probes on {len(images)} starts ({', '.join(cfg.scenarios)}); gap below {cfg.threshold} m:\n")
     print("| input | behind: R^2 / accuracy / share below | ahead: R^2 / accuracy / share below |")
     print("|---|---|---|")
-    for name, sides in rows.items():
+    for name, sides in probes.items():
         cells = [_cell(s) for s in sides.values()]
         print(f"| {name} | {cells[0]} | {cells[1]} |")
     print("\nMean |FiLM input weight| of the U-Net per conditioning part:\n")

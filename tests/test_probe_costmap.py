@@ -14,7 +14,7 @@ from ldp_hub.probe_costmap import GAP_CAP, ProbeCostmapConfig, bumper_gaps, line
 def test_bumper_gaps_measure_from_the_bumpers_inside_the_swath():
     ranges = np.full(360, 10.0)
     ranges[180] = 0.8  # straight behind: 0.3 m from the rear bumper of a 1.0 m robot
-    ranges[90] = 0.4  # to the left, outside the swath: not a gap behind or ahead
+    ranges[90] = 0.4  # beside the robot (x = 0): neither behind nor ahead of a bumper
     ranges[5] = 1.2  # ahead, 0.105 m to the left (inside the 0.45 m half-swath): 0.7 m from the front bumper
     behind, ahead = bumper_gaps(ranges, length=1.0, width=0.7)
     assert behind == pytest.approx(0.3)
@@ -36,6 +36,8 @@ def test_bad_options_are_refused():
         ProbeCostmapConfig(scenarios=["forest"]).validate()
     with pytest.raises(ValueError, match=r"--episodes must be at least 10 \(a 70/30 split\), got 3"):
         ProbeCostmapConfig(episodes=3).validate()
+    with pytest.raises(ValueError, match="--crop must be at least 1 pixel, got 0"):
+        ProbeCostmapConfig(crop=0).validate()
 
 
 @pytest.mark.skipif(not (PRETRAINED_LDP / "config.json").exists(), reason="no shipped checkpoint in this checkout")
@@ -51,3 +53,9 @@ def test_small_run_writes_every_probe(tmp_path, capsys):
     assert all(w > 0 for w in result["film_input_weight"].values())
     assert "| raw 24 x 24 crop |" in capsys.readouterr().out
 
+
+
+def test_a_crop_larger_than_the_costmap_is_refused(tmp_path):
+    with pytest.raises(ValueError, match=r"--crop=90 is larger than the costmap \(84 x 84 pixels\)"):
+        run(ProbeCostmapConfig(scenarios=["static"], episodes=10, crop=90, output=tmp_path / "p.json"))
+    assert not (tmp_path / "p.json").exists()

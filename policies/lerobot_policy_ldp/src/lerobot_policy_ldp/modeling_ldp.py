@@ -106,6 +106,12 @@ class SmallCostmapEncoder(nn.Module):
         return self.out(torch.flatten(self.pool(self.backbone(x)), start_dim=1))
 
 
+def central_crop(size: int, crop: int) -> slice:
+    """The index range of the central `crop` pixels of a `size`-pixel side (the robot's cell)."""
+    start = (size - crop) // 2
+    return slice(start, start + crop)
+
+
 class NearFieldEncoder(nn.Module):
     """The central crop x crop pixels of the costmap (the footprint and its surroundings) at full
     resolution, flattened, through a one-hidden-layer MLP: the pooled costmap feature blurs the
@@ -117,9 +123,7 @@ class NearFieldEncoder(nn.Module):
 
     def __init__(self, image_shape: tuple[int, ...], crop: int, hidden: int, feature_dim: int):
         super().__init__()
-        h, w = image_shape[1:]
-        self.rows = slice((h - crop) // 2, (h - crop) // 2 + crop)
-        self.cols = slice((w - crop) // 2, (w - crop) // 2 + crop)
+        self.rows, self.cols = (central_crop(n, crop) for n in image_shape[1:])
         self.mlp = nn.Sequential(
             nn.Linear(crop * crop, hidden), nn.Mish(), nn.Linear(hidden, feature_dim), nn.LayerNorm(feature_dim)
         )
