@@ -89,6 +89,9 @@ def collect(cfg: ProbeCostmapConfig) -> tuple[np.ndarray, np.ndarray]:
     images, gaps = [], []
     for scenario in cfg.scenarios:
         env = make_env(scenario, split="train").unwrapped
+        size = env.observation_space["pixels"]["costmap"].shape[0]
+        if cfg.crop > size:  # refused before any reset or model load
+            raise ValueError(f"--crop={cfg.crop} is larger than the costmap ({size} x {size} pixels)")
         p = env.params
         for seed in range(cfg.first_seed, cfg.first_seed + cfg.episodes):
             obs, _ = env.reset(seed=seed)
@@ -146,10 +149,7 @@ def run(cfg: ProbeCostmapConfig) -> dict:
     model = load_sampling_model(cfg.checkpoint)
     inputs = checkpoint_features(model, images)
     weights = conditioning_weights(model)
-    size = images.shape[1]
-    if cfg.crop > size:
-        raise ValueError(f"--crop={cfg.crop} is larger than the costmap ({size} x {size} pixels)")
-    rows = cols = central_crop(size, cfg.crop)
+    rows = cols = central_crop(images.shape[1], cfg.crop)
     crop = costmap_levels(images)[:, rows, cols] == OBSTACLE
     inputs[f"raw {cfg.crop} x {cfg.crop} crop"] = crop.reshape(len(crop), -1).astype(np.float64)
     probes = {name: {side: linear_probe(x.astype(np.float64), gaps[:, j], cfg.threshold, cfg.ridge)

@@ -54,7 +54,6 @@ def test_small_run_writes_every_probe(tmp_path, capsys):
     assert "| raw 24 x 24 crop |" in capsys.readouterr().out
 
 
-
 def test_a_crop_larger_than_the_costmap_is_refused(tmp_path):
     with pytest.raises(ValueError, match=r"--crop=90 is larger than the costmap \(84 x 84 pixels\)"):
         run(ProbeCostmapConfig(scenarios=["static"], episodes=10, crop=90, output=tmp_path / "p.json"))

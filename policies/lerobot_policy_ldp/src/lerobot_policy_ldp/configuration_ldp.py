@@ -108,7 +108,8 @@ class LdpConfig(PreTrainedConfig):
     # bumper no better than always answering "no" (91.1% right, 8.9% of starts have one); one on
     # the raw 24 x 24 crop, 96.7% (`ldp-hub probe-costmap`). Warm-started from those weights
     # (stages 14 and 15), the U-Net's zero-initialised weights on the near field had hardly grown
-    # after 8000 CPU steps: it needs a training from scratch to be tested.
+    # after 8000 CPU steps. Trained from scratch (stage 16, 26,000 steps), the U-Net weighs it as
+    # much as the costmap feature, yet the early collisions did not fall (docs/results.md).
     near_field_crop: int = 0
     near_field_dim: int = 32
     near_field_hidden: int = 128
