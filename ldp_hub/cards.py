@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .generate import played_attempts
+
 TEMPLATES = Path(__file__).resolve().parents[1] / "dataset_cards"
 DEFAULT_TEMPLATE = "ldp_nav.md"
 REQUIRED_TAGS = ("LeRobot",)
@@ -70,8 +72,9 @@ def measure(root: str | Path) -> dict:
     attempts = defaultdict(lambda: [0, 0])
     for rec in sidecar.get("episodes", []):
         a = attempts[(rec["scenario"], rec["preference"])]
-        a[0] += len(rec["attempts"])
-        a[1] += sum(x["outcome"] == "success" for x in rec["attempts"])
+        played = played_attempts(rec["attempts"])
+        a[0] += len(played)
+        a[1] += sum(x["outcome"] == "success" for x in played)
     for g, d in groups.items():
         n_att, n_ok = attempts.get(g, (0, 0))
         d["attempts"] = n_att

@@ -13,6 +13,13 @@ Episodes and determinism
     slot's content depends only on (scenario, preference, k): not on the worker count, the
     shard, other slots, or interruptions.
 
+Tight starts
+    --start_gap_below=G plays only episodes that start with an obstacle closer than G metres to
+    the front or rear bumper (lerobot_env_ldp.sim.sensors.bumper_gaps on the first scan), where
+    the plain sampler backs or drives into what it starts next to. An attempt with an open start
+    is recorded as skipped (it is not played and not counted in the expert's success rate), and
+    the slot goes on to its next attempt by the same rule, up to --max_attempts.
+
 Pipeline
     Workers (processes) compute slots in any order and write each finished slot atomically
     (temp file + rename) to ROOT/.staging/slot-NNNNNNN.npz. The single writer (the main
@@ -53,6 +60,7 @@ from pathlib import Path
 import draccus
 import numpy as np
 from lerobot_env_ldp import SCENARIOS
+from lerobot_env_ldp.sim.sensors import GAP_CAP, bumper_gaps
 
 from .experts.base import PREFERENCES
 from .fast_stats import exact_fast_stats
@@ -64,6 +72,7 @@ GENERATOR_VERSION = "1.0.0"
 PREFERENCE_ID = {"local": 0, "global": 1}
 ATTEMPT_STRIDE = 2**20  # slots per (scenario, preference) job are limited to this
 KEEP_MODES = ("success", "all")
+OPEN_START = "skipped: open start"  # the outcome recorded for an attempt that --start_gap_below skips
 FPS = 2.5  # one frame per 0.4 s env step
 SIDECAR = "meta/ldp_generation.json"
 STAGING = ".staging"
@@ -109,6 +118,11 @@ class GenerateConfig:
     # --merge of datasets generated with different options (expert and driver data, say);
     # without it every root must be a shard of one generation
     merge_mixed: bool = False
+    # metres: play only episodes that start with an obstacle this close to the front or rear
+    # bumper (in the footprint's swath, from the first laser scan); attempts with open starts
+    # are skipped like failures, so a slot keeps the first attempt with a tight start (and, with
+    # --keep=success, a success). None: every start
+    start_gap_below: float | None = None
 
     def validate(self) -> None:
         if not self.scenarios:
@@ -134,6 +148,9 @@ class GenerateConfig:
                                 f"got {self.first_slot} + {self.episodes}")
         if not 0 <= self.shard_index < self.num_shards:
             raise GenerateError(f"--shard_index must be in [0, {self.num_shards}), got {self.shard_index}")
+        if self.start_gap_below is not None and not 0 < self.start_gap_below <= GAP_CAP:
+            raise GenerateError(f"--start_gap_below must be in (0, {GAP_CAP}] metres (the gaps are capped at "
+                                f"{GAP_CAP} m), got {self.start_gap_below!r}")
         if self.keep not in KEEP_MODES:
             raise GenerateError(f"unknown --keep={self.keep!r}; valid: {list(KEEP_MODES)}")
         if self.resume and self.overwrite:
@@ -173,6 +190,7 @@ class GenerateConfig:
             **({"driver": self.driver} if self.driver else {}),
             **({"first_slot": self.first_slot} if self.first_slot else {}),
             **({"sim_options": dict(self.sim_options)} if self.sim_options else {}),
+            **({"start_gap_below": self.start_gap_below} if self.start_gap_below is not None else {}),
         }
 
 
@@ -242,12 +260,27 @@ def _worker_init() -> None:
 def slot_job(cfg: GenerateConfig, g: int, scenario: str, preference: str, k: int, staging: Path) -> tuple:
     """The picklable job of one slot for compute_slot."""
     return (g, scenario, preference, k, cfg.keep, cfg.max_attempts, (cfg.expert, cfg.expert_options), cfg.driver,
-            cfg.sim_options, str(staging))
+            cfg.sim_options, cfg.start_gap_below, str(staging))
+
+
+def played_attempts(attempts: list[dict]) -> list[dict]:
+    """The attempts that were played (not skipped by --start_gap_below): the expert's success
+    rate counts these only."""
+    return [a for a in attempts if a["outcome"] != OPEN_START]
+
+
+def tight_start(env, episode_index: int, gap_below: float) -> bool:
+    """Whether episode `episode_index` starts with an obstacle closer than `gap_below` metres to
+    the front or rear bumper."""
+    env.reset(seed=int(episode_index))
+    base = env.unwrapped
+    return min(bumper_gaps(base.last_ranges, base.params.robot_length, base.params.robot_width)) < gap_below
 
 
 def compute_slot(job: tuple) -> dict:
     """Play the attempts of one slot and stage the kept episode. Returns its summary."""
-    g, scenario, preference, k, keep, max_attempts, (expert_kind, expert_options), driver_spec, sim_options, staging = job
+    (g, scenario, preference, k, keep, max_attempts, (expert_kind, expert_options), driver_spec, sim_options,
+     start_gap_below, staging) = job
     from .experts import make_expert
     from .recorder import PolicyDriver, make_env, run_episode
 
@@ -260,16 +293,23 @@ def compute_slot(job: tuple) -> dict:
                        expert=make_expert(expert_kind, preference, **expert_options))
     env, expert = _WORKER["env"], _WORKER["expert"]
     attempts = []
-    for j in range(max_attempts if keep == "success" else 1):
+    for j in range(max_attempts if keep == "success" or start_gap_below is not None else 1):
         idx = episode_index(preference, k, j)
+        if start_gap_below is not None and not tight_start(env, idx, start_gap_below):
+            attempts.append({"episode_index": idx, "outcome": OPEN_START, "steps": 0})
+            continue
         rec = run_episode(env, expert, scenario, preference, idx, record=True, driver=driver)
         attempts.append({"episode_index": idx, "outcome": rec.outcome, "steps": rec.length})
         if keep == "all" or rec.outcome == "success":
             break
     else:
+        wanted = "success" if keep == "success" else "episode"
+        if start_gap_below is not None:
+            wanted += f" with a start gap below {start_gap_below} m"
         raise RuntimeError(
-            f"slot {k} of ({scenario}, {preference}): no success in {max_attempts} attempts "
-            f"(episodes {[a['episode_index'] for a in attempts]}); raise --max_attempts or use --keep=all")
+            f"slot {k} of ({scenario}, {preference}): no {wanted} in {max_attempts} attempts "
+            f"(episodes {[a['episode_index'] for a in attempts]}); raise --max_attempts"
+            + (" or use --keep=all" if keep == "success" else ""))
     meta = {
         "slot": g, "scenario": scenario, "preference": preference, "k": k,
         "env_episode_index": rec.episode_index, "outcome": rec.outcome, "length": len(rec.frames["action"]),
@@ -498,8 +538,9 @@ def generate(cfg: GenerateConfig) -> Path:
                     meta, data = load_staged(staging / f"slot-{g:07d}.npz")
                 append_episode(ds, meta, data)
                 records.append(meta)
-                stats["attempts"] += len(meta["attempts"])
-                stats["successes"] += sum(a["outcome"] == "success" for a in meta["attempts"])
+                played = played_attempts(meta["attempts"])
+                stats["attempts"] += len(played)
+                stats["successes"] += sum(a["outcome"] == "success" for a in played)
                 bar.update(1)
                 bar.set_postfix(success=f"{stats['successes'] / stats['attempts']:.1%}",
                                 ep_per_min=f"{60 * bar.n / max(time.perf_counter() - t0, 1e-9):.1f}")

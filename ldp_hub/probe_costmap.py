@@ -26,13 +26,10 @@ import draccus
 import numpy as np
 
 from lerobot_env_ldp import GYM_IDS
-from lerobot_env_ldp.sim.sensors import OBSTACLE, costmap_levels
+from lerobot_env_ldp.sim.sensors import OBSTACLE, bumper_gaps, costmap_levels
 from lerobot_policy_ldp.modeling_ldp import central_crop
 
 from .recorder import make_env
-
-GAP_CAP = 1.0  # m: gaps beyond this count as 1 m
-SWATH_MARGIN = 0.1  # m beyond the footprint's half-width
 
 
 @dataclass
@@ -54,17 +51,6 @@ class ProbeCostmapConfig:
             raise ValueError(f"--episodes must be at least 10 (a 70/30 split), got {self.episodes}")
         if self.crop < 1:
             raise ValueError(f"--crop must be at least 1 pixel, got {self.crop}")
-
-
-def bumper_gaps(ranges: np.ndarray, length: float, width: float) -> tuple[float, float]:
-    """(behind, ahead): metres from the rear / front bumper to the nearest laser hit inside the
-    footprint's swath, capped at GAP_CAP."""
-    angles = np.arange(len(ranges)) * (2 * np.pi / len(ranges))
-    x, y = ranges * np.cos(angles), ranges * np.sin(angles)
-    swath = np.abs(y) <= width / 2 + SWATH_MARGIN
-    behind = -length / 2 - x[swath & (x < -length / 2)]
-    ahead = x[swath & (x > length / 2)] - length / 2
-    return tuple(min(GAP_CAP, float(g.min())) if g.size else GAP_CAP for g in (behind, ahead))
 
 
 def linear_probe(features: np.ndarray, target: np.ndarray, threshold: float, ridge: float) -> dict:

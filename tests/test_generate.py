@@ -228,6 +228,41 @@ def test_first_slot_plays_the_slots_after_an_earlier_generation(tmp_path, capsys
     assert "first_slot" in capsys.readouterr().err
 
 
+def test_start_gap_below_keeps_only_tight_starts(tmp_path):
+    """--start_gap_below skips attempts whose start is open (recorded, not played, not counted
+    in the expert's success rate) and keeps the first tight one, by the replacement rule."""
+    import lerobot_env_ldp  # noqa: F401
+    from lerobot_env_ldp.sim.sensors import bumper_gaps
+
+    from ldp_hub.cards import render_card
+    from ldp_hub.recorder import make_env
+
+    gap = 0.5
+    small = {"scenarios": ["static"], "preferences": ["global"], "keep": "all", "sim_options": "{max_steps: 4}",
+             "start_gap_below": gap, "max_attempts": 60}
+    root = make_dataset(tmp_path / "tight", episodes=2, **small)
+    sc = sidecar(root)
+    assert sc["options"]["start_gap_below"] == gap
+    env = make_env("static")
+    skipped = 0
+    for e in sc["episodes"]:
+        assert [a["episode_index"] for a in e["attempts"]] == [
+            gen.episode_index("global", e["k"], j) for j in range(len(e["attempts"]))]
+        *skips, kept = e["attempts"]
+        assert all(a["outcome"] == gen.OPEN_START for a in skips) and kept["outcome"] != gen.OPEN_START
+        assert e["env_episode_index"] == kept["episode_index"]
+        for a in e["attempts"]:
+            env.reset(seed=a["episode_index"])
+            base = env.unwrapped
+            tight = min(bumper_gaps(base.last_ranges, base.params.robot_length, base.params.robot_width)) < gap
+            assert tight == (a is kept), a
+        skipped += len(skips)
+    assert skipped > 0  # most starts are open: the filter was exercised
+    assert sc["attempts_total"] == 2  # the played attempts only
+    assert "--start_gap_below=0.5" in render_card(root)
+    assert "| static | global | 2 |" in render_card(root) and "(2) |" in render_card(root)
+
+
 def test_replacement_rule():
     # local even, global odd, private per-slot sequences, no collisions between slots
     seen = {(p, k, j): gen.episode_index(p, k, j) for p in ("local", "global") for k in range(50) for j in range(5)}
@@ -318,6 +353,8 @@ def test_corrupt_staged_file_is_quarantined_and_recomputed(one_run, tmp_path):
     ({"first_slot": -1}, "--first_slot must be a non-negative integer, got -1"),
     ({"first_slot": 2**20}, "--first_slot + --episodes must be below 1048576, got 1048576 + 1"),
     ({"keep": "some"}, "unknown --keep='some'"),
+    ({"start_gap_below": 0}, "--start_gap_below must be in (0, 1.0] metres (the gaps are capped at 1.0 m), got 0"),
+    ({"start_gap_below": 1.5}, "--start_gap_below must be in (0, 1.0] metres"),
     ({"num_shards": 2, "shard_index": 2}, "--shard_index must be in [0, 2)"),
     ({"expert": "sac"}, "unknown expert 'sac'"),
     ({"expert_options": "{arrival: 0.3}"}, "unknown MPPI option(s) ['arrival']"),

@@ -7,8 +7,10 @@ import json
 import numpy as np
 import pytest
 
+from lerobot_env_ldp.sim.sensors import GAP_CAP, bumper_gaps
+
 from ldp_hub.pretrained import PRETRAINED_LDP
-from ldp_hub.probe_costmap import GAP_CAP, ProbeCostmapConfig, bumper_gaps, linear_probe, run
+from ldp_hub.probe_costmap import ProbeCostmapConfig, linear_probe, run
 
 
 def test_bumper_gaps_measure_from_the_bumpers_inside_the_swath():

@@ -123,6 +123,22 @@ class CostmapSensor:
         return np.repeat(levels[:, :, None], 3, axis=2)
 
 
+GAP_CAP = 1.0  # m: bumper gaps beyond this count as 1 m
+SWATH_MARGIN = 0.1  # m beyond the footprint's half-width
+
+
+def bumper_gaps(ranges: np.ndarray, length: float, width: float) -> tuple[float, float]:
+    """(behind, ahead): metres from the rear / front bumper to the nearest laser hit inside the
+    footprint's swath (its half-width plus SWATH_MARGIN), capped at GAP_CAP. `ranges` is a scan
+    from the robot's centre, beam k at 2 pi k / n from the heading."""
+    angles = np.arange(len(ranges)) * (2 * np.pi / len(ranges))
+    x, y = ranges * np.cos(angles), ranges * np.sin(angles)
+    swath = np.abs(y) <= width / 2 + SWATH_MARGIN
+    behind = -length / 2 - x[swath & (x < -length / 2)]
+    ahead = x[swath & (x > length / 2)] - length / 2
+    return tuple(min(GAP_CAP, float(g.min())) if g.size else GAP_CAP for g in (behind, ahead))
+
+
 def costmap_levels(image: np.ndarray) -> np.ndarray:
     """The single-channel level image of an (..., H, W, 3) costmap."""
     return np.asarray(image)[..., 0]
