@@ -8,12 +8,14 @@ every worker at once, and the ranges are merged back before any metric is comput
 output_dir: table.md (the paper's format, 95% intervals), results.json (metrics, planning
 times, sampler settings, seeds, versions, wall times), episodes.csv, bar_<metric>.png,
 overlay_<scenario>.png (every policy's trajectory on one episode) and GIFs of the chosen
-episodes.
+episodes; with gap_table, also gaps.md: how often each policy drives towards an obstacle next to
+a bumper, by the gap (gap_behaviour.py).
 """
 
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import logging
 import os
@@ -32,6 +34,8 @@ from tqdm import tqdm
 from lerobot_env_ldp import GYM_IDS, SCENARIOS
 from lerobot_env_ldp.sim.scenarios import check_scenario, check_split
 
+from .gap_behaviour import GapCounts
+from .gap_behaviour import markdown as gap_markdown
 from .metrics import EpisodeResult, markdown_table, outcome_of, plan_medians, plan_ratio_table, spl_terms, summarize
 from .paper import PAPER_NOTE, paper_row
 
@@ -59,6 +63,9 @@ class BenchmarkConfig:
     # simulator options (SimParams fields) of every env, e.g. the original's
     # {n_beams: 2000, n_substeps: 1}; recorded in results.json. Empty: the defaults
     sim_options: dict = field(default_factory=dict)
+    # also count, per bin of the gap between a bumper and the nearest obstacle, the steps that
+    # drive towards it (gaps.md, results.json "gap_behaviour")
+    gap_table: bool = False
 
     def validate(self) -> None:
         if not self.policies:
@@ -111,6 +118,7 @@ class JobResult:
     wall_s: float  # from the job's start to its end; for merged chunks, from the first start to the last end
     started: float = 0.0  # time.time() stamp, to merge the wall time of chunks run side by side
     chunk_wall_s: list[float] = field(default_factory=list)
+    gaps: GapCounts | None = None  # with --gap_table
 
 
 def _slug(text: str) -> str:
@@ -132,14 +140,15 @@ def run_job(spec: str, scenario: str, cfg: BenchmarkConfig, position: int = 0, s
     started, start = time.time(), time.perf_counter()
     controller = make_controller(spec, device=cfg.device)
     results, trajectories, gifs = [], {}, []
+    gaps = GapCounts() if cfg.gap_table else None
     bar = tqdm(total=len(seeds), desc=f"{spec[-30:]} / {scenario}", unit="ep", position=position, leave=False)
     episodes = _stream_episodes if controller.streams and cfg.stream else _wave_episodes
-    episodes(controller, spec, scenario, cfg, seeds, results, trajectories, gifs, bar)
+    episodes(controller, spec, scenario, cfg, seeds, results, trajectories, gifs, bar, gaps)
     bar.close()
     results.sort(key=lambda r: r.seed)
     wall = time.perf_counter() - start
     return JobResult(spec, scenario, results, [1e3 * t for t in controller.plan_times], controller.plan_batch,
-                     controller.settings, trajectories, gifs, wall, started, [wall])
+                     controller.settings, trajectories, gifs, wall, started, [wall], gaps)
 
 
 def merge_chunks(chunks: list[JobResult]) -> JobResult:
@@ -152,7 +161,8 @@ def merge_chunks(chunks: list[JobResult]) -> JobResult:
         [t for c in chunks for t in c.plan_ms], [b for c in chunks for b in c.plan_batch],
         first.settings, {k: v for c in chunks for k, v in c.trajectories.items()},
         [g for c in chunks for g in c.gifs], ended - started, started,
-        [w for c in chunks for w in c.chunk_wall_s])
+        [w for c in chunks for w in c.chunk_wall_s],
+        None if first.gaps is None else functools.reduce(GapCounts.merged, (c.gaps for c in chunks)))
 
 
 RESULT_KEYS = ("is_success", "is_collision", "is_stuck", "elapsed_time", "path_length", "shortest_path_length")
@@ -190,7 +200,7 @@ def _check_finite(spec: str, actions: np.ndarray) -> None:
         raise ValueError(f"policy {spec!r} produced a non-finite action {actions[~np.isfinite(actions).all(1)][0]}")
 
 
-def _wave_episodes(controller, spec, scenario, cfg, seeds, results, trajectories, gifs, bar) -> None:
+def _wave_episodes(controller, spec, scenario, cfg, seeds, results, trajectories, gifs, bar, gaps=None) -> None:
     """Run `seeds` in waves of `batch_size` envs stepped together until all of a wave are done
     (lerobot-eval's semantics: a LeRobot policy plans for the whole wave in one call)."""
     import gymnasium as gym
@@ -208,6 +218,9 @@ def _wave_episodes(controller, spec, scenario, cfg, seeds, results, trajectories
         while not done.all():
             action = np.asarray(controller.act(obs, info, vec, active=~done), dtype=np.float32)
             _check_finite(spec, action)
+            if gaps is not None:
+                for i in np.flatnonzero(~done):
+                    gaps.add(vec.envs[i].unwrapped, action[i])
             obs, _, term, trunc, info = vec.step(action)
             for i in frames:
                 if not done[i]:
@@ -221,7 +234,7 @@ def _wave_episodes(controller, spec, scenario, cfg, seeds, results, trajectories
         vec.close()
 
 
-def _stream_episodes(controller, spec, scenario, cfg, seeds, results, trajectories, gifs, bar) -> None:
+def _stream_episodes(controller, spec, scenario, cfg, seeds, results, trajectories, gifs, bar, gaps=None) -> None:
     """Run `seeds` on `batch_size` env slots; a slot whose episode ends starts the next seed,
     so batched planning never waits on the slowest episode of a wave. New episodes start only
     on every `plan_every`-th loop step, so all busy slots plan in the same batched call (a
@@ -258,6 +271,8 @@ def _stream_episodes(controller, spec, scenario, cfg, seeds, results, trajectori
         actions = np.asarray(controller.act_slots(active, _stack([obs[s] for s in active]), tasks), dtype=np.float32)
         _check_finite(spec, actions)
         for slot, action in zip(active, actions):
+            if gaps is not None:
+                gaps.add(envs[slot].unwrapped, action)
             obs[slot], _, term, trunc, info = envs[slot].step(action)
             if slot in frames:
                 frames[slot].append(envs[slot].render())
@@ -293,6 +308,8 @@ def write_outputs(cfg: BenchmarkConfig, jobs: list[JobResult], wall_s: float) ->
         m["wall_s"] = j.wall_s
         m["chunk_wall_s"] = j.chunk_wall_s
         m["settings"] = j.settings
+        if j.gaps is not None:
+            m["gap_behaviour"] = j.gaps.as_dict()
         summary.setdefault(j.policy, {})[j.scenario] = m
     tables = []
     for sc in cfg.scenarios:
@@ -329,6 +346,10 @@ def write_outputs(cfg: BenchmarkConfig, jobs: list[JobResult], wall_s: float) ->
                "versions": _versions(), "wall_s": wall_s, "results": summary,
                "gifs": sorted(g for j in jobs for g in j.gifs)}
     (out / "results.json").write_text(json.dumps(payload, indent=2))
+    if cfg.gap_table:
+        gap_header = (f"Split {cfg.split}, seeds {cfg.first_seed}..{cfg.first_seed + cfg.episodes - 1} per scenario; "
+                      "every step of every episode, measured before its action." + sim_options_note(cfg.sim_options))
+        (out / "gaps.md").write_text(gap_header + "\n\n" + gap_markdown({f"{j.policy} / {j.scenario}": j.gaps for j in jobs}))
     _plot_bars(cfg, summary, out)
     _plot_overlays(cfg, jobs, out)
     return summary
@@ -404,6 +425,8 @@ def run(cfg: BenchmarkConfig) -> dict:
     wall = time.perf_counter() - start
     summary = write_outputs(cfg, jobs, wall)
     print((cfg.output_dir / "table.md").read_text())
+    if cfg.gap_table:
+        print((cfg.output_dir / "gaps.md").read_text())
     print(f"outputs in {cfg.output_dir.resolve()}")
     return summary
 

@@ -1,0 +1,67 @@
+"""How a policy drives next to an obstacle: the benchmark's `--gap_table=true`.
+
+Before every step the benchmark measures the gap between each bumper and the nearest laser
+hit in the footprint's swath (lerobot_env_ldp.sim.sensors.bumper_gaps) and counts, per bin of
+the gap, the steps and those that drive towards it: reversing (v < -MOVING) with the rear
+gap in the bin, driving forward (v > MOVING) with the front gap in it. An expert stops backing
+up as the rear gap closes; a policy whose share does not fall with the gap does not see it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lerobot_env_ldp.sim.sensors import GAP_CAP, bumper_gaps
+
+GAP_EDGES = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.7, GAP_CAP)  # m; the last bin holds the capped gaps too
+MOVING = 0.05  # m/s: slower counts as standing
+
+
+def gap_bin(gap: float) -> int:
+    return min(int(np.searchsorted(GAP_EDGES, gap, side="right")) - 1, len(GAP_EDGES) - 2)
+
+
+class GapCounts:
+    """Per side ("behind", "ahead") and gap bin: [steps, steps moving towards the gap]."""
+
+    def __init__(self, counts: dict | None = None):
+        n = len(GAP_EDGES) - 1
+        self.counts = {side: [list(c) for c in counts[side]] for side in ("behind", "ahead")} if counts else {
+            side: [[0, 0] for _ in range(n)] for side in ("behind", "ahead")}
+
+    def add(self, env, action: np.ndarray) -> None:
+        """Count one step of `env` (a LDPNavEnv, before it steps) with `action` = (v, steering)."""
+        p = env.params
+        behind, ahead = bumper_gaps(env.last_ranges, p.robot_length, p.robot_width)
+        v = float(action[0])
+        for side, gap, towards in (("behind", behind, v < -MOVING), ("ahead", ahead, v > MOVING)):
+            cell = self.counts[side][gap_bin(gap)]
+            cell[0] += 1
+            cell[1] += int(towards)
+
+    def merged(self, other: "GapCounts") -> "GapCounts":
+        return GapCounts({side: [[a + c, b + d] for (a, b), (c, d) in zip(self.counts[side], other.counts[side])]
+                          for side in self.counts})
+
+    def as_dict(self) -> dict:
+        out = {"gap_edges_m": list(GAP_EDGES), "moving_m_s": MOVING}
+        for side, word in (("behind", "reversing"), ("ahead", "forward")):
+            out[side] = [{"steps": n, word: k, "share": k / n if n else None} for n, k in self.counts[side]]
+        return out
+
+
+def markdown(rows: dict[str, GapCounts]) -> str:
+    """One table per side: a row per label (policy / scenario), a column per gap bin with the
+    share of steps moving towards the gap and, in brackets, the steps in the bin."""
+    bins = [f"{lo:.1f}-{hi:.1f}" for lo, hi in zip(GAP_EDGES[:-1], GAP_EDGES[1:])]
+    bins[-1] = f"{GAP_EDGES[-2]:.1f}+"
+    parts = []
+    for side, title in (("behind", "Share of steps reversing, by the gap behind the rear bumper (m)"),
+                        ("ahead", "Share of steps driving forward, by the gap ahead of the front bumper (m)")):
+        lines = [f"#### {title}", "", "| policy / scenario | " + " | ".join(bins) + " |",
+                 "|---|" + "---|" * len(bins)]
+        for label, counts in rows.items():
+            cells = [f"{k / n:.2f} ({n})" if n else "- (0)" for n, k in counts.counts[side]]
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        parts.append("\n".join(lines))
+    return "\n\n".join(parts) + "\n"

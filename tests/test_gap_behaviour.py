@@ -1,0 +1,66 @@
+"""The benchmark's gap table: bins, counts on hand-made scans, and a small run of both runners."""
+
+from __future__ import annotations
+
+import json
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from ldp_hub import benchmark
+from ldp_hub.benchmark import BenchmarkConfig
+from ldp_hub.gap_behaviour import GAP_EDGES, GapCounts, gap_bin, markdown
+
+
+def fake_env(behind: float | None = None, ahead: float | None = None):
+    """A 360-beam scan with a hit `behind` m from the rear bumper and `ahead` m from the front
+    one (of a 1.0 x 0.7 m robot); None: nothing within range."""
+    ranges = np.full(360, 10.0)
+    if behind is not None:
+        ranges[180] = 0.5 + behind
+    if ahead is not None:
+        ranges[0] = 0.5 + ahead
+    return SimpleNamespace(last_ranges=ranges, params=SimpleNamespace(robot_length=1.0, robot_width=0.7))
+
+
+def test_gap_bins_close_on_the_left_and_hold_the_capped_gaps_last():
+    assert gap_bin(0.0) == 0 and gap_bin(0.099) == 0 and gap_bin(0.1) == 1
+    assert gap_bin(0.69) == 5 and gap_bin(0.7) == 6 and gap_bin(GAP_EDGES[-1]) == 6
+    assert len(GAP_EDGES) - 2 == 6
+
+
+def test_counts_reversing_behind_and_driving_forward_ahead():
+    c = GapCounts()
+    c.add(fake_env(behind=0.15), np.array([-0.4, 0.0]))  # reversing with 0.15 m behind
+    c.add(fake_env(behind=0.15), np.array([0.02, 0.5]))  # standing: counted, not as moving
+    c.add(fake_env(ahead=0.35), np.array([0.6, 0.0]))  # forward with 0.35 m ahead
+    d = c.as_dict()
+    assert d["behind"][1] == {"steps": 2, "reversing": 1, "share": 0.5}
+    assert d["behind"][6]["steps"] == 1 and d["behind"][6]["reversing"] == 0  # the open rear of step 3
+    assert d["ahead"][3] == {"steps": 1, "forward": 1, "share": 1.0}
+    assert d["ahead"][6] == {"steps": 2, "forward": 0, "share": 0.0}  # steps 1-2: open ahead, reversing or standing
+    both = c.merged(c)
+    assert both.as_dict()["behind"][1] == {"steps": 4, "reversing": 2, "share": 0.5}
+    assert c.as_dict()["behind"][1]["steps"] == 2  # merged() leaves its inputs alone
+    table = markdown({"p / static": c})
+    assert "| p / static | - (0) | 0.50 (2) |" in table and "driving forward" in table
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("policies", [["expert:global"], ["ldp_hub/pretrained/ldp@sampler=DDIM;num_inference_steps=2"]])
+def test_a_benchmark_run_counts_every_step_once(tmp_path, policies):
+    """Waves (the expert) and streamed slots (LDP) count each step of each episode once, and
+    the table and the JSON agree."""
+    cfg = BenchmarkConfig(policies=policies, scenarios=["static"], episodes=3, batch_size=2, chunks=2, gif_seeds=[],
+                          split="train", first_seed=100000, gap_table=True, output_dir=tmp_path,
+                          sim_options={"max_steps": 12})
+    summary = benchmark.run(cfg)
+    m = summary[policies[0]]["static"]
+    episodes = [line.split(",") for line in (tmp_path / "episodes.csv").read_text().splitlines()[1:]]
+    steps = round(sum(float(r[4]) for r in episodes) / 0.4)
+    g = m["gap_behaviour"]
+    for side in ("behind", "ahead"):
+        assert sum(b["steps"] for b in g[side]) == steps
+    assert json.loads((tmp_path / "results.json").read_text())["results"][policies[0]]["static"]["gap_behaviour"] == g
+    assert f"| {policies[0]} / static |" in (tmp_path / "gaps.md").read_text()
