@@ -21,32 +21,32 @@ def gap_bin(gap: float) -> int:
     return min(int(np.searchsorted(GAP_EDGES, gap, side="right")) - 1, len(GAP_EDGES) - 2)
 
 
-class GapCounts:
-    """Per side ("behind", "ahead") and gap bin: [steps, steps moving towards the gap]."""
+SIDES = ("behind", "ahead")
 
-    def __init__(self, counts: dict | None = None):
-        n = len(GAP_EDGES) - 1
-        self.counts = {side: [list(c) for c in counts[side]] for side in ("behind", "ahead")} if counts else {
-            side: [[0, 0] for _ in range(n)] for side in ("behind", "ahead")}
+
+class GapCounts:
+    """counts[side, gap bin] = (steps, steps moving towards the gap), side in SIDES order."""
+
+    def __init__(self):
+        self.counts = np.zeros((len(SIDES), len(GAP_EDGES) - 1, 2), dtype=np.int64)
 
     def add(self, env, action: np.ndarray) -> None:
         """Count one step of `env` (a LDPNavEnv, before it steps) with `action` = (v, steering)."""
         p = env.params
         behind, ahead = bumper_gaps(env.last_ranges, p.robot_length, p.robot_width)
         v = float(action[0])
-        for side, gap, towards in (("behind", behind, v < -MOVING), ("ahead", ahead, v > MOVING)):
-            cell = self.counts[side][gap_bin(gap)]
-            cell[0] += 1
-            cell[1] += int(towards)
+        for k, (gap, towards) in enumerate(((behind, v < -MOVING), (ahead, v > MOVING))):
+            self.counts[k, gap_bin(gap)] += (1, int(towards))
 
     def merged(self, other: "GapCounts") -> "GapCounts":
-        return GapCounts({side: [[a + c, b + d] for (a, b), (c, d) in zip(self.counts[side], other.counts[side])]
-                          for side in self.counts})
+        out = GapCounts()
+        out.counts = self.counts + other.counts
+        return out
 
     def as_dict(self) -> dict:
         out = {"gap_edges_m": list(GAP_EDGES), "moving_m_s": MOVING}
-        for side, word in (("behind", "reversing"), ("ahead", "forward")):
-            out[side] = [{"steps": n, word: k, "share": k / n if n else None} for n, k in self.counts[side]]
+        for k, (side, word) in enumerate(zip(SIDES, ("reversing", "forward"))):
+            out[side] = [{"steps": int(n), word: int(m), "share": m / n if n else None} for n, m in self.counts[k]]
         return out
 
 
@@ -56,12 +56,12 @@ def markdown(rows: dict[str, GapCounts]) -> str:
     bins = [f"{lo:.1f}-{hi:.1f}" for lo, hi in zip(GAP_EDGES[:-1], GAP_EDGES[1:])]
     bins[-1] = f"{GAP_EDGES[-2]:.1f}+"
     parts = []
-    for side, title in (("behind", "Share of steps reversing, by the gap behind the rear bumper (m)"),
-                        ("ahead", "Share of steps driving forward, by the gap ahead of the front bumper (m)")):
+    for k, title in enumerate(("Share of steps reversing, by the gap behind the rear bumper (m)",
+                               "Share of steps driving forward, by the gap ahead of the front bumper (m)")):
         lines = [f"#### {title}", "", "| policy / scenario | " + " | ".join(bins) + " |",
                  "|---|" + "---|" * len(bins)]
         for label, counts in rows.items():
-            cells = [f"{k / n:.2f} ({n})" if n else "- (0)" for n, k in counts.counts[side]]
+            cells = [f"{m / n:.2f} ({n})" if n else "- (0)" for n, m in counts.counts[k]]
             lines.append(f"| {label} | " + " | ".join(cells) + " |")
         parts.append("\n".join(lines))
     return "\n\n".join(parts) + "\n"
