@@ -9,6 +9,8 @@ and planning medians are recomputed over the plans of all the runs of a row. Wit
 scenario, a column per policy, `--names` giving the columns short names), the form of the
 README's and the model card's result tables. It closes with each later policy's planning time
 per env in times the first policy's, at the batch sizes both played (metrics.plan_time_ratio).
+Runs made with --gap_table=true give gaps.md too, summed over the runs of a row where all of
+them counted gaps (like the plans, the counts are over all the seeds the runs played).
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ from pathlib import Path
 import draccus
 
 from .benchmark import sim_options_note
+from .gap_behaviour import GapCounts
+from .gap_behaviour import markdown as gap_markdown
 from .metrics import EpisodeResult, markdown_table, plan_medians, plan_ratio_table, summarize
 from .paper import PAPER_LABEL, PAPER_LDP, PAPER_NOTE, paper_row
 
@@ -61,6 +65,13 @@ def _pooled_plan_times(prev: dict, m: dict) -> dict:
     return pooled
 
 
+def _pooled_gaps(prev: dict, m: dict) -> dict | None:
+    """The gap counts of both runs summed; none where one of them ran without --gap_table."""
+    if prev.get("gap_behaviour") is None or m.get("gap_behaviour") is None:
+        return None
+    return GapCounts.from_dict(prev["gap_behaviour"]).merged(GapCounts.from_dict(m["gap_behaviour"])).as_dict()
+
+
 def combine(cfg: CombineConfig) -> dict:
     if not cfg.runs:
         raise ValueError("--runs is empty; give the output dirs of ldp-hub benchmark runs")
@@ -90,7 +101,7 @@ def combine(cfg: CombineConfig) -> dict:
                                      f"{prev['run']} and {run}: a label may only merge runs of one setting")
                 episodes[key] = sorted(episodes[key] + results, key=lambda r: r.seed)
                 m = {**m, "run": f"{prev['run']} + {run}", "wall_s": prev["wall_s"] + m["wall_s"],
-                     **_pooled_plan_times(prev, m)}
+                     **_pooled_plan_times(prev, m), "gap_behaviour": _pooled_gaps(prev, m)}
             else:
                 episodes[key] = results
             recorded[key] = m
@@ -114,6 +125,8 @@ def combine(cfg: CombineConfig) -> dict:
                   "plan_ms_per_env_median_per_run", "plans", "wall_s", "settings", "run"):
             if k in recorded[(p, sc)]:
                 m[k] = recorded[(p, sc)][k]
+        if recorded[(p, sc)].get("gap_behaviour") is not None:
+            m["gap_behaviour"] = recorded[(p, sc)]["gap_behaviour"]
         summary.setdefault(p, {})[sc] = m
     split = splits.pop()
     with_paper = split == "test"
@@ -150,6 +163,12 @@ def combine(cfg: CombineConfig) -> dict:
         lines += ["", ratio_table]
     cfg.output_dir.mkdir(parents=True, exist_ok=True)
     (cfg.output_dir / "table.md").write_text("\n".join(lines) + "\n")
+    gaps = {f"{p} / {sc}": GapCounts.from_dict(m["gap_behaviour"])
+            for p in policies for sc, m in summary[p].items() if "gap_behaviour" in m}
+    if gaps:
+        (cfg.output_dir / "gaps.md").write_text(
+            f"Split {split}; combined from {len(runs)} benchmark runs, every step of the seeds each row's runs "
+            "played, measured before its action." + sim_options_note(sim_options) + "\n\n" + gap_markdown(gaps))
     (cfg.output_dir / "results.json").write_text(json.dumps({"runs": cfg.runs, "seeds_in_common": cfg.seeds_in_common,
                                                              "sim_options": sim_options,
                                                              "results": summary}, indent=2))

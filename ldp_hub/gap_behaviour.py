@@ -43,6 +43,16 @@ class GapCounts:
         out.counts = self.counts + other.counts
         return out
 
+    @classmethod
+    def from_dict(cls, d: dict) -> "GapCounts":
+        """The inverse of as_dict (results.json "gap_behaviour"), for `ldp-hub combine`."""
+        if list(d["gap_edges_m"]) != list(GAP_EDGES):
+            raise ValueError(f"gap_behaviour has bin edges {d['gap_edges_m']}, expected {list(GAP_EDGES)}")
+        out = cls()
+        for k, (side, word) in enumerate(zip(SIDES, ("reversing", "forward"))):
+            out.counts[k] = [(b["steps"], b[word]) for b in d[side]]
+        return out
+
     def as_dict(self) -> dict:
         out = {"gap_edges_m": list(GAP_EDGES), "moving_m_s": MOVING}
         for k, (side, word) in enumerate(zip(SIDES, ("reversing", "forward"))):

@@ -64,3 +64,27 @@ def test_a_benchmark_run_counts_every_step_once(tmp_path, policies):
         assert sum(b["steps"] for b in g[side]) == steps
     assert json.loads((tmp_path / "results.json").read_text())["results"][policies[0]]["static"]["gap_behaviour"] == g
     assert f"| {policies[0]} / static |" in (tmp_path / "gaps.md").read_text()
+    assert GapCounts.from_dict(g).as_dict() == g
+
+
+@pytest.mark.slow
+def test_combine_sums_the_gap_counts_of_a_row(tmp_path):
+    from ldp_hub import combine
+
+    def run(name: str, first_seed: int, gap_table: bool = True) -> dict:
+        cfg = BenchmarkConfig(policies=["expert:global"], scenarios=["static"], episodes=2, batch_size=2, gif_seeds=[],
+                              split="train", first_seed=first_seed, gap_table=gap_table, output_dir=tmp_path / name,
+                              sim_options={"max_steps": 8})
+        return benchmark.run(cfg)["expert:global"]["static"]
+
+    a, b = run("a", 100000), run("b", 100002)
+    run("c", 100004, gap_table=False)
+    both = combine.combine(combine.CombineConfig(runs=[str(tmp_path / "a"), str(tmp_path / "b")], output_dir=tmp_path / "ab"))
+    want = GapCounts.from_dict(a["gap_behaviour"]).merged(GapCounts.from_dict(b["gap_behaviour"])).as_dict()
+    assert both["expert:global"]["static"]["gap_behaviour"] == want
+    assert "| expert:global / static |" in (tmp_path / "ab" / "gaps.md").read_text()
+    # a run without counts leaves the row without them rather than a part passed off as the whole
+    part = combine.combine(combine.CombineConfig(runs=[str(tmp_path / "a"), str(tmp_path / "c")], output_dir=tmp_path / "ac"))
+    assert "gap_behaviour" not in part["expert:global"]["static"] and not (tmp_path / "ac" / "gaps.md").exists()
+    with pytest.raises(ValueError, match="bin edges"):
+        GapCounts.from_dict({**a["gap_behaviour"], "gap_edges_m": [0.0, 1.0]})
