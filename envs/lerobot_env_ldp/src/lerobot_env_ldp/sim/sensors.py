@@ -14,6 +14,8 @@ Obstacles, walls and pedestrians look alike; the goal is not drawn.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 OBSTACLE, ROBOT, UNKNOWN, FREE = 0, 100, 200, 255
@@ -127,12 +129,19 @@ GAP_CAP = 1.0  # m: bumper gaps beyond this count as 1 m
 SWATH_MARGIN = 0.1  # m beyond the footprint's half-width
 
 
+@functools.lru_cache(maxsize=8)
+def _beam_directions(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(cos, sin) of the n beams' angles, 2 pi k / n from the heading; computed once per n."""
+    angles = np.arange(n) * (2 * np.pi / n)
+    return np.cos(angles), np.sin(angles)
+
+
 def bumper_gaps(ranges: np.ndarray, length: float, width: float) -> tuple[float, float]:
     """(behind, ahead): metres from the rear / front bumper to the nearest laser hit inside the
     footprint's swath (its half-width plus SWATH_MARGIN), capped at GAP_CAP. `ranges` is a scan
     from the robot's centre, beam k at 2 pi k / n from the heading."""
-    angles = np.arange(len(ranges)) * (2 * np.pi / len(ranges))
-    x, y = ranges * np.cos(angles), ranges * np.sin(angles)
+    cos, sin = _beam_directions(len(ranges))
+    x, y = ranges * cos, ranges * sin
     swath = np.abs(y) <= width / 2 + SWATH_MARGIN
     behind = -length / 2 - x[swath & (x < -length / 2)]
     ahead = x[swath & (x > length / 2)] - length / 2
