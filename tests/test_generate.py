@@ -491,6 +491,11 @@ def test_expert_and_driver_data_merge_with_merge_mixed(one_run, driven, tmp_path
     assert gen.main([f"--merge=[{merged},{driven}]", f"--root={again}", "--repo_id=test/mixed", "--merge_mixed=true"]) == 0
     assert len(sidecar(again)["options"]["parts"]) == 3
     assert [e["part"] for e in sidecar(again)["episodes"]] == [0] * n + [1, 1, 2, 2]
+    twice = tmp_path / "twice"  # a root listed twice is copied twice: how a small part is oversampled
+    assert gen.main([f"--merge=[{one_run},{driven},{driven}]", f"--root={twice}", "--repo_id=test/mixed",
+                     "--merge_mixed=true"]) == 0
+    assert [e["part"] for e in sidecar(twice)["episodes"]] == [0] * n + [1, 1, 2, 2]
+    assert LeRobotDataset("test/mixed", root=twice).meta.total_episodes == n + 4
 
 
 def test_sim_options_reach_every_episode_and_the_sidecar(tmp_path, capsys):
