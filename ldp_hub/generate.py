@@ -269,12 +269,13 @@ def played_attempts(attempts: list[dict]) -> list[dict]:
     return [a for a in attempts if a["outcome"] != OPEN_START]
 
 
-def tight_start(env, episode_index: int, gap_below: float) -> bool:
-    """Whether episode `episode_index` starts with an obstacle closer than `gap_below` metres to
-    the front or rear bumper."""
-    env.reset(seed=int(episode_index))
+def tight_start(env, episode_index: int, gap_below: float) -> tuple | None:
+    """Reset to episode `episode_index`. Returns the reset's (obs, info) if it starts with an
+    obstacle closer than `gap_below` metres to the front or rear bumper, else None."""
+    start = env.reset(seed=int(episode_index))
     base = env.unwrapped
-    return min(bumper_gaps(base.last_ranges, base.params.robot_length, base.params.robot_width)) < gap_below
+    gap = min(bumper_gaps(base.last_ranges, base.params.robot_length, base.params.robot_width))
+    return start if gap < gap_below else None
 
 
 def compute_slot(job: tuple) -> dict:
@@ -295,10 +296,13 @@ def compute_slot(job: tuple) -> dict:
     attempts = []
     for j in range(max_attempts if keep == "success" or start_gap_below is not None else 1):
         idx = episode_index(preference, k, j)
-        if start_gap_below is not None and not tight_start(env, idx, start_gap_below):
-            attempts.append({"episode_index": idx, "outcome": OPEN_START, "steps": 0})
-            continue
-        rec = run_episode(env, expert, scenario, preference, idx, record=True, driver=driver)
+        start = None
+        if start_gap_below is not None:
+            start = tight_start(env, idx, start_gap_below)
+            if start is None:
+                attempts.append({"episode_index": idx, "outcome": OPEN_START, "steps": 0})
+                continue
+        rec = run_episode(env, expert, scenario, preference, idx, record=True, driver=driver, start=start)
         attempts.append({"episode_index": idx, "outcome": rec.outcome, "steps": rec.length})
         if keep == "all" or rec.outcome == "success":
             break

@@ -97,10 +97,12 @@ class PolicyDriver:
 
 
 def run_episode(env: gym.Env, expert, scenario: str, preference: str, episode_index: int,
-                record: bool = True, driver: PolicyDriver | None = None) -> EpisodeRecord:
+                record: bool = True, driver: PolicyDriver | None = None,
+                start: tuple | None = None) -> EpisodeRecord:
     """Play episode `episode_index` of the env's split with the expert (seeded by it), or with
-    the driver executing while the expert's action is recorded."""
-    obs, info = env.reset(seed=int(episode_index))
+    the driver executing while the expert's action is recorded. `start` is the (obs, info) of
+    a reset to that episode the caller has just made; without it the env is reset here."""
+    obs, info = start if start is not None else env.reset(seed=int(episode_index))
     base = env.unwrapped
     expert.reset(base.privileged(), seed=int(episode_index))
     if driver is not None:

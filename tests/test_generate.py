@@ -263,6 +263,23 @@ def test_start_gap_below_keeps_only_tight_starts(tmp_path):
     assert "| static | global | 2 |" in render_card(root) and "(2) |" in render_card(root)
 
 
+def test_tight_start_hands_its_reset_to_the_episode():
+    """A played tight start is not reset twice: run_episode takes the reset tight_start made and
+    records what a run that resets by itself records."""
+    from ldp_hub.experts import make_expert
+    from ldp_hub.recorder import make_env, run_episode
+
+    env = make_env("static", max_steps=4)
+    idx = next(i for i in range(200) if gen.tight_start(env, i, 0.5) is not None)
+    start = gen.tight_start(env, idx, 0.5)
+    reused = run_episode(env, make_expert("mppi", "global"), "static", "global", idx, start=start)
+    fresh = run_episode(env, make_expert("mppi", "global"), "static", "global", idx)
+    assert reused.outcome == fresh.outcome
+    for key in fresh.frames:
+        np.testing.assert_array_equal(reused.frames[key], fresh.frames[key], err_msg=key)
+    assert gen.tight_start(env, idx, 0.0) is None  # no gap is below 0 m
+
+
 def test_replacement_rule():
     # local even, global odd, private per-slot sequences, no collisions between slots
     seen = {(p, k, j): gen.episode_index(p, k, j) for p in ("local", "global") for k in range(50) for j in range(5)}
