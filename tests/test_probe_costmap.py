@@ -54,6 +54,20 @@ def test_small_run_writes_every_probe(tmp_path, capsys):
     assert set(result["film_input_weight"]) == {"costmap", "goal", "path"}
     assert all(w > 0 for w in result["film_input_weight"].values())
     assert "| raw 24 x 24 crop |" in capsys.readouterr().out
+    assert json.loads(out.read_text())["probes"] == result["probes"]
+    # the labels are the gaps at the episode starts, measured here again from fresh resets: the
+    # scored rows (the last 30%) have the same share below the threshold for every input
+    from ldp_hub.recorder import make_env
+
+    env = make_env("static").unwrapped
+    gaps = []
+    for seed in range(ProbeCostmapConfig.first_seed, ProbeCostmapConfig.first_seed + 20):
+        env.reset(seed=seed)
+        gaps.append(bumper_gaps(env.last_ranges, env.params.robot_length, env.params.robot_width))
+    scored = np.array(gaps)[14:]
+    for j, side in enumerate(("behind", "ahead")):
+        expected = float((scored[:, j] < ProbeCostmapConfig.threshold).mean())
+        assert {p[side]["share_below"] for p in result["probes"].values()} == {expected}
 
 
 def test_a_crop_larger_than_the_costmap_is_refused(tmp_path):
