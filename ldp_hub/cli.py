@@ -19,6 +19,7 @@ COMMANDS = {
     "bench-env": ("ldp_hub.bench_env", "time env.step per scenario, split by component"),
     "bench-planner": ("ldp_hub.bench_planner", "time LDP planning per sampler and U-Net size"),
     "bench-generate": ("ldp_hub.bench_generate", "time dataset generation (episodes/min, peak memory)"),
+    "label-gaps": ("ldp_hub.label_gaps", "the gap table of a generated dataset's labels, by replaying its episodes"),
     "probe-costmap": ("ldp_hub.probe_costmap", "linear probes: does a checkpoint's costmap feature tell the bumper gaps"),
 }
 

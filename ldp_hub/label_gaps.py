@@ -1,0 +1,149 @@
+"""`ldp-hub label-gaps`: the gap table of a generated dataset's labels.
+
+The benchmark's `--gap_table=true` shows how a policy drives next to an obstacle; this shows how
+the data it learned from does. Each episode is replayed in the simulator from its seed with its
+recorded actions (the expert drove, so its labels are the actions that made the states; the
+replay is checked against the recorded states), and every step is counted by
+ldp_hub.gap_behaviour as the benchmark counts a policy's. Episodes a `--driver` drove are
+skipped: their labels are not the actions that were executed.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import draccus
+import numpy as np
+
+from .gap_behaviour import GapCounts, markdown
+from .generate import SIDECAR
+
+STATE_TOLERANCE = 1e-4  # the recorded state is float32
+
+
+class LabelGapsError(ValueError):
+    pass
+
+
+@dataclass
+class LabelGapsConfig:
+    root: Path | None = None  # a complete ldp-hub generation root (or a --merge of them)
+    scenarios: list[str] = field(default_factory=list)  # default: every scenario in the dataset
+    every: int = 1  # replay every n-th episode of the dataset
+    output_dir: Path = Path("outputs/label_gaps")
+
+    def validate(self) -> None:
+        if self.root is None:
+            raise LabelGapsError("--root is required: a dataset written by `ldp-hub generate`")
+        if self.every < 1:
+            raise LabelGapsError(f"--every must be at least 1, got {self.every}")
+
+
+def read_sidecar(root: Path) -> dict:
+    path = Path(root) / SIDECAR
+    try:
+        sidecar = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise LabelGapsError(f"--root={root} is not an ldp-hub dataset (no {SIDECAR})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise LabelGapsError(f"{path} is corrupt ({err})") from None
+    if sidecar.get("status") != "complete":
+        raise LabelGapsError(f"--root={root} is an unfinished generation (status {sidecar.get('status')!r}); "
+                             "finish it with --resume=true first")
+    return sidecar
+
+
+def episode_options(sidecar: dict, episode: dict) -> dict:
+    """The generation options of an episode: its part's in a mixed merge."""
+    options = sidecar["options"]
+    return options["parts"][episode["part"]] if "parts" in options else options
+
+
+def read_frames(root: Path) -> dict[str, np.ndarray]:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    files = sorted((Path(root) / "data").glob("*/*.parquet"))
+    if not files:
+        raise LabelGapsError(f"--root={root} holds no frames (no data/*/*.parquet)")
+    table = pa.concat_tables([pq.read_table(f, columns=["episode_index", "observation.state", "action"])
+                              for f in files])
+    return {
+        "episode_index": table["episode_index"].to_numpy(),
+        "state": np.stack(table["observation.state"].to_numpy(zero_copy_only=False)),
+        "action": np.stack(table["action"].to_numpy(zero_copy_only=False)),
+    }
+
+
+def replay_counts(sidecar: dict, frames: dict[str, np.ndarray], scenarios: list[str], every: int
+                  ) -> tuple[dict[str, GapCounts], dict[str, int]]:
+    """GapCounts per scenario over the replayed episodes, and how many were replayed and skipped."""
+    from .recorder import make_env
+
+    envs, counts = {}, {}
+    tally = {"replayed": 0, "skipped_driver": 0}
+    rows_of = {int(e): np.flatnonzero(frames["episode_index"] == e) for e in np.unique(frames["episode_index"])}
+    for episode in sidecar["episodes"][::every]:
+        scenario = episode["scenario"]
+        if scenario not in scenarios:
+            continue
+        options = episode_options(sidecar, episode)
+        if options.get("driver"):
+            tally["skipped_driver"] += 1
+            continue
+        sim_options = options.get("sim_options", {})
+        key = (scenario, repr(sorted(sim_options.items())))
+        if key not in envs:
+            envs[key] = make_env(scenario, "train", **sim_options)
+        env = envs[key]
+        obs, _ = env.reset(seed=int(episode["env_episode_index"]))
+        g = counts.setdefault(scenario, GapCounts())
+        for step, row in enumerate(rows_of.get(episode["dataset_episode_index"], [])):
+            if not np.allclose(obs["agent_pos"], frames["state"][row], atol=STATE_TOLERANCE):
+                raise LabelGapsError(
+                    f"episode {episode['dataset_episode_index']} ({scenario}, seed {episode['env_episode_index']}) "
+                    f"does not replay: its state at step {step} differs from the recorded one; the dataset was "
+                    "made with another simulator version or options")
+            g.add(env.unwrapped, frames["action"][row])
+            obs, _, terminated, truncated, _ = env.step(frames["action"][row])
+            if terminated or truncated:
+                break
+        tally["replayed"] += 1
+    for env in envs.values():
+        env.close()
+    return counts, tally
+
+
+def run(cfg: LabelGapsConfig) -> dict:
+    cfg.validate()
+    sidecar = read_sidecar(cfg.root)
+    present = list(dict.fromkeys(e["scenario"] for e in sidecar["episodes"]))  # in the dataset's order
+    scenarios = cfg.scenarios or present
+    unknown = sorted(set(scenarios) - set(present))
+    if unknown:
+        raise LabelGapsError(f"--scenarios: {unknown} not in the dataset, which holds {present}")
+    counts, tally = replay_counts(sidecar, read_frames(cfg.root), scenarios, cfg.every)
+    rows = {f"labels / {s}": counts[s] for s in scenarios if s in counts}
+    result = {"root": str(cfg.root), "every": cfg.every, **tally,
+              "gap_behaviour": {s: counts[s].as_dict() for s in scenarios if s in counts}}
+    cfg.output_dir.mkdir(parents=True, exist_ok=True)
+    (cfg.output_dir / "gaps.md").write_text(markdown(rows))
+    (cfg.output_dir / "label_gaps.json").write_text(json.dumps(result, indent=2))
+    print(f"{tally['replayed']} episodes of {cfg.root} replayed"
+          + (f" ({tally['skipped_driver']} driven by a --driver skipped)" if tally["skipped_driver"] else "") + "\n")
+    print(markdown(rows))
+    print(f"table: {cfg.output_dir / 'gaps.md'}\nJSON: {cfg.output_dir / 'label_gaps.json'}")
+    return result
+
+
+def main(argv: list[str]) -> int:
+    import sys
+
+    try:
+        run(draccus.parse(LabelGapsConfig, args=argv))
+    except LabelGapsError as err:
+        print(f"ldp-hub label-gaps: {err}", file=sys.stderr)
+        return 2
+    return 0

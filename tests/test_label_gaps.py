@@ -1,0 +1,75 @@
+"""`ldp-hub label-gaps`: a mixed merge's expert part is replayed and counted, its driven part
+skipped; bad roots and flags are refused."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from data_fixtures import make_dataset, read_tables, sidecar
+
+from ldp_hub import generate as gen
+from ldp_hub.gap_behaviour import MOVING
+from ldp_hub.label_gaps import LabelGapsConfig, LabelGapsError, main, run
+
+SMALL = {"scenarios": ["static"], "preferences": ["local", "global"], "keep": "all", "sim_options": "{max_steps: 12}"}
+DRIVER = "ldp_hub/pretrained/ldp@sampler=DDIM;num_inference_steps=2;n_action_steps=1"
+
+
+@pytest.fixture(scope="module")
+def mixed(tmp_path_factory) -> Path:
+    base = tmp_path_factory.mktemp("label_gaps")
+    expert = make_dataset(base / "expert", episodes=2, **SMALL)
+    driven = make_dataset(base / "driven", episodes=1, driver=DRIVER, **SMALL)
+    merged = base / "mixed"
+    assert gen.main([f"--merge=[{expert},{driven}]", "--merge_mixed=true", f"--root={merged}",
+                     "--repo_id=test/mixed"]) == 0
+    return merged
+
+
+def test_the_expert_part_is_replayed_and_counted_the_driven_part_skipped(mixed, tmp_path, capsys):
+    result = run(LabelGapsConfig(root=mixed, output_dir=tmp_path / "out"))
+    episodes = sidecar(mixed)["episodes"]
+    expert_part = [e["dataset_episode_index"] for e in episodes if e["part"] == 0]
+    assert result["replayed"] == len(expert_part) == 4 and result["skipped_driver"] == 2
+    t = read_tables(mixed, "data")
+    rows = np.isin(t["episode_index"].to_numpy(), expert_part)
+    v = np.stack(t["action"].to_numpy(zero_copy_only=False))[rows, 0]
+    behind, ahead = (result["gap_behaviour"]["static"][side] for side in ("behind", "ahead"))
+    # every recorded label of the expert part is one counted step, on each side
+    assert sum(b["steps"] for b in behind) == sum(b["steps"] for b in ahead) == rows.sum()
+    assert sum(b["reversing"] for b in behind) == int((v < -MOVING).sum())
+    assert sum(b["forward"] for b in ahead) == int((v > MOVING).sum())
+    assert json.loads((tmp_path / "out" / "label_gaps.json").read_text()) == result
+    assert "| labels / static |" in (tmp_path / "out" / "gaps.md").read_text()
+    assert "2 driven by a --driver skipped" in capsys.readouterr().out
+
+
+def test_an_episode_that_does_not_replay_is_refused(mixed, tmp_path):
+    broken = tmp_path / "broken"
+    shutil.copytree(mixed, broken)
+    sc = sidecar(broken)
+    sc["episodes"][0]["env_episode_index"] += 2  # another start than the recorded frames'
+    (broken / gen.SIDECAR).write_text(json.dumps(sc))
+    with pytest.raises(LabelGapsError, match=r"episode 0 \(static, seed \d+\) does not replay: its state at step 0"):
+        run(LabelGapsConfig(root=broken, output_dir=tmp_path / "out"))
+
+
+def test_bad_flags_and_roots_are_refused(mixed, tmp_path, capsys):
+    assert main([]) == 2
+    assert "--root is required" in capsys.readouterr().err
+    assert main([f"--root={tmp_path}"]) == 2
+    assert "is not an ldp-hub dataset (no meta/ldp_generation.json)" in capsys.readouterr().err
+    assert main([f"--root={mixed}", "--scenarios=[maze]", f"--output_dir={tmp_path / 'o'}"]) == 2
+    assert "--scenarios: ['maze'] not in the dataset, which holds ['static']" in capsys.readouterr().err
+    assert main([f"--root={mixed}", "--every=0"]) == 2
+    assert "--every must be at least 1, got 0" in capsys.readouterr().err
+    corrupt = tmp_path / "corrupt"
+    (corrupt / "meta").mkdir(parents=True)
+    (corrupt / gen.SIDECAR).write_text("{not json")
+    assert main([f"--root={corrupt}"]) == 2
+    assert "is corrupt" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
