@@ -84,7 +84,9 @@ def replay_counts(sidecar: dict, frames: dict[str, np.ndarray], scenarios: list[
 
     envs, counts = {}, {}
     tally = {"replayed": 0, "skipped_driver": 0}
-    rows_of = {int(e): np.flatnonzero(frames["episode_index"] == e) for e in np.unique(frames["episode_index"])}
+    order = np.argsort(frames["episode_index"], kind="stable")  # each episode's rows, in frame order
+    ids, firsts, sizes = np.unique(frames["episode_index"][order], return_index=True, return_counts=True)
+    rows_of = {int(e): order[f : f + n] for e, f, n in zip(ids, firsts, sizes)}
     for episode in sidecar["episodes"][::every]:
         scenario = episode["scenario"]
         if scenario not in scenarios:
