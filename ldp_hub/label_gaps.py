@@ -42,17 +42,14 @@ class LabelGapsConfig:
 
 
 def read_sidecar(root: Path) -> dict:
-    path = Path(root) / SIDECAR
+    """The sidecar of a complete dataset root, checked as `ldp-hub push` checks one."""
+    from .hub import HubError, check_dataset_root
+
     try:
-        sidecar = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise LabelGapsError(f"--root={root} is not an ldp-hub dataset (no {SIDECAR})") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise LabelGapsError(f"{path} is corrupt ({err})") from None
-    if sidecar.get("status") != "complete":
-        raise LabelGapsError(f"--root={root} is an unfinished generation (status {sidecar.get('status')!r}); "
-                             "finish it with --resume=true first")
-    return sidecar
+        check_dataset_root(root)
+    except HubError as err:
+        raise LabelGapsError(str(err)) from None
+    return json.loads((Path(root) / SIDECAR).read_text())
 
 
 def episode_options(sidecar: dict, episode: dict) -> dict:
@@ -101,17 +98,20 @@ def replay_counts(sidecar: dict, frames: dict[str, np.ndarray], scenarios: list[
             envs[key] = make_env(scenario, "train", **sim_options)
         env = envs[key]
         obs, _ = env.reset(seed=int(episode["env_episode_index"]))
+        name = f"episode {episode['dataset_episode_index']} ({scenario}, seed {episode['env_episode_index']})"
+        rows = rows_of.get(episode["dataset_episode_index"], np.empty(0, dtype=np.int64))
         g = counts.setdefault(scenario, GapCounts())
-        for step, row in enumerate(rows_of.get(episode["dataset_episode_index"], [])):
+        for step, row in enumerate(rows):
             if not np.allclose(obs["agent_pos"], frames["state"][row], atol=STATE_TOLERANCE):
-                raise LabelGapsError(
-                    f"episode {episode['dataset_episode_index']} ({scenario}, seed {episode['env_episode_index']}) "
-                    f"does not replay: its state at step {step} differs from the recorded one; the dataset was "
-                    "made with another simulator version or options")
+                raise LabelGapsError(f"{name} does not replay: its state at step {step} differs from the recorded "
+                                     "one; the dataset was made with another simulator version or options")
             g.add(env.unwrapped, frames["action"][row])
             obs, _, terminated, truncated, _ = env.step(frames["action"][row])
-            if terminated or truncated:
-                break
+            if (terminated or truncated) != (step == len(rows) - 1):
+                raise LabelGapsError(f"{name} does not replay: the replay ends after {step + 1} steps, the "
+                                     f"recorded episode after {len(rows)}")
+        if len(rows) == 0:
+            raise LabelGapsError(f"{name} is in the sidecar but has no frames in data/")
         tally["replayed"] += 1
     for env in envs.values():
         env.close()

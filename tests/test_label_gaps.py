@@ -56,19 +56,30 @@ def test_an_episode_that_does_not_replay_is_refused(mixed, tmp_path):
     (broken / gen.SIDECAR).write_text(json.dumps(sc))
     with pytest.raises(LabelGapsError, match=r"episode 0 \(static, seed \d+\) does not replay: its state at step 0"):
         run(LabelGapsConfig(root=broken, output_dir=tmp_path / "out"))
+    sc = sidecar(mixed)
+    sc["episodes"][0]["dataset_episode_index"] = 99  # a sidecar episode with no frames
+    (broken / gen.SIDECAR).write_text(json.dumps(sc))
+    with pytest.raises(LabelGapsError, match=r"episode 99 \(static, seed \d+\) is in the sidecar but has no frames"):
+        run(LabelGapsConfig(root=broken, output_dir=tmp_path / "out"))
+    sc = sidecar(mixed)
+    assert sc["episodes"][0]["length"] > 3
+    sc["options"]["parts"][0]["sim_options"] = {"max_steps": 3}  # the replay would stop before the recording
+    (broken / gen.SIDECAR).write_text(json.dumps(sc))
+    with pytest.raises(LabelGapsError, match=r"episode 0 .* the replay ends after 3 steps, the recorded episode after \d+"):
+        run(LabelGapsConfig(root=broken, output_dir=tmp_path / "out"))
 
 
 def test_bad_flags_and_roots_are_refused(mixed, tmp_path, capsys):
     assert main([]) == 2
     assert "--root is required" in capsys.readouterr().err
     assert main([f"--root={tmp_path}"]) == 2
-    assert "is not an ldp-hub dataset (no meta/ldp_generation.json)" in capsys.readouterr().err
+    assert f"{tmp_path} is not a LeRobot dataset" in capsys.readouterr().err
     assert main([f"--root={mixed}", "--scenarios=[maze]", f"--output_dir={tmp_path / 'o'}"]) == 2
     assert "--scenarios: ['maze'] not in the dataset, which holds ['static']" in capsys.readouterr().err
     assert main([f"--root={mixed}", "--every=0"]) == 2
     assert "--every must be at least 1, got 0" in capsys.readouterr().err
     corrupt = tmp_path / "corrupt"
-    (corrupt / "meta").mkdir(parents=True)
+    shutil.copytree(mixed, corrupt)
     (corrupt / gen.SIDECAR).write_text("{not json")
     assert main([f"--root={corrupt}"]) == 2
     assert "is corrupt" in capsys.readouterr().err
