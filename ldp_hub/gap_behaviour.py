@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from lerobot_env_ldp.sim.sensors import GAP_CAP, bumper_gaps
+from lerobot_env_ldp.sim.sensors import GAP_CAP
 
 GAP_EDGES = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.7, GAP_CAP)  # m; the last bin holds the capped gaps too
 MOVING = 0.05  # m/s: slower counts as standing
@@ -32,8 +32,7 @@ class GapCounts:
 
     def add(self, env, action: np.ndarray) -> None:
         """Count one step of `env` (a LDPNavEnv, before it steps) with `action` = (v, steering)."""
-        p = env.params
-        behind, ahead = bumper_gaps(env.last_ranges, p.robot_length, p.robot_width)
+        behind, ahead = env.bumper_gaps()
         v = float(action[0])
         for k, (gap, towards) in enumerate(((behind, v < -MOVING), (ahead, v > MOVING))):
             self.counts[k, gap_bin(gap)] += (1, int(towards))

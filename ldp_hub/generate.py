@@ -60,7 +60,7 @@ from pathlib import Path
 import draccus
 import numpy as np
 from lerobot_env_ldp import SCENARIOS
-from lerobot_env_ldp.sim.sensors import GAP_CAP, bumper_gaps
+from lerobot_env_ldp.sim.sensors import GAP_CAP
 
 from .experts.base import PREFERENCES
 from .fast_stats import exact_fast_stats
@@ -274,7 +274,7 @@ def tight_start(env, episode_index: int, gap_below: float) -> tuple | None:
     obstacle closer than `gap_below` metres to the front or rear bumper, else None."""
     start = env.reset(seed=int(episode_index))
     base = env.unwrapped
-    gap = min(bumper_gaps(base.last_ranges, base.params.robot_length, base.params.robot_width))
+    gap = min(base.bumper_gaps())
     return start if gap < gap_below else None
 
 

@@ -26,7 +26,7 @@ import draccus
 import numpy as np
 
 from lerobot_env_ldp import GYM_IDS
-from lerobot_env_ldp.sim.sensors import OBSTACLE, bumper_gaps, costmap_levels
+from lerobot_env_ldp.sim.sensors import OBSTACLE, costmap_levels
 from lerobot_policy_ldp.modeling_ldp import central_crop
 
 from .recorder import make_env
@@ -78,11 +78,10 @@ def collect(cfg: ProbeCostmapConfig) -> tuple[np.ndarray, np.ndarray]:
         size = env.observation_space["pixels"]["costmap"].shape[0]
         if cfg.crop > size:  # refused before any reset or model load
             raise ValueError(f"--crop={cfg.crop} is larger than the costmap ({size} x {size} pixels)")
-        p = env.params
         for seed in range(cfg.first_seed, cfg.first_seed + cfg.episodes):
             obs, _ = env.reset(seed=seed)
             images.append(obs["pixels"]["costmap"])
-            gaps.append(bumper_gaps(env.last_ranges, p.robot_length, p.robot_width))
+            gaps.append(env.bumper_gaps())
         env.close()
     return np.stack(images), np.array(gaps)
 

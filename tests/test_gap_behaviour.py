@@ -7,6 +7,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from lerobot_env_ldp.sim.sensors import bumper_gaps
 
 from ldp_hub import benchmark
 from ldp_hub.benchmark import BenchmarkConfig
@@ -21,7 +22,7 @@ def fake_env(behind: float | None = None, ahead: float | None = None):
         ranges[180] = 0.5 + behind
     if ahead is not None:
         ranges[0] = 0.5 + ahead
-    return SimpleNamespace(last_ranges=ranges, params=SimpleNamespace(robot_length=1.0, robot_width=0.7))
+    return SimpleNamespace(bumper_gaps=lambda: bumper_gaps(ranges, length=1.0, width=0.7))
 
 
 def test_gap_bins_close_on_the_left_and_hold_the_capped_gaps_last():

@@ -232,7 +232,6 @@ def test_start_gap_below_keeps_only_tight_starts(tmp_path):
     """--start_gap_below skips attempts whose start is open (recorded, not played, not counted
     in the expert's success rate) and keeps the first tight one, by the replacement rule."""
     import lerobot_env_ldp  # noqa: F401
-    from lerobot_env_ldp.sim.sensors import bumper_gaps
 
     from ldp_hub.cards import render_card
     from ldp_hub.recorder import make_env
@@ -254,7 +253,7 @@ def test_start_gap_below_keeps_only_tight_starts(tmp_path):
         for a in e["attempts"]:
             env.reset(seed=a["episode_index"])
             base = env.unwrapped
-            tight = min(bumper_gaps(base.last_ranges, base.params.robot_length, base.params.robot_width)) < gap
+            tight = min(base.bumper_gaps()) < gap
             assert tight == (a is kept), a
         skipped += len(skips)
     assert skipped > 0  # most starts are open: the filter was exercised

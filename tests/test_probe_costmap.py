@@ -24,6 +24,22 @@ def test_bumper_gaps_measure_from_the_bumpers_inside_the_swath():
     assert bumper_gaps(np.full(360, 10.0), 1.0, 0.7) == (GAP_CAP, GAP_CAP)
 
 
+def test_the_env_measures_its_bumper_gaps_on_its_last_scan():
+    import gymnasium as gym
+
+    import lerobot_env_ldp  # noqa: F401
+
+    env = gym.make("lerobot_env_ldp/Static-v0").unwrapped
+    with pytest.raises(RuntimeError, match="reset"):
+        env.bumper_gaps()
+    env.reset(seed=3)
+    p = env.params
+    assert env.bumper_gaps() == bumper_gaps(env.last_ranges, p.robot_length, p.robot_width)
+    env.step(np.array([0.6, 0.0], dtype=np.float32))
+    assert env.bumper_gaps() == bumper_gaps(env.last_ranges, p.robot_length, p.robot_width)
+    env.close()
+
+
 def test_linear_probe_scores_a_linear_target_perfectly_and_noise_poorly():
     rng = np.random.default_rng(0)
     x = rng.normal(size=(400, 5))
@@ -63,7 +79,7 @@ def test_small_run_writes_every_probe(tmp_path, capsys):
     gaps = []
     for seed in range(ProbeCostmapConfig.first_seed, ProbeCostmapConfig.first_seed + 20):
         env.reset(seed=seed)
-        gaps.append(bumper_gaps(env.last_ranges, env.params.robot_length, env.params.robot_width))
+        gaps.append(env.bumper_gaps())
     scored = np.array(gaps)[14:]
     for j, side in enumerate(("behind", "ahead")):
         expected = float((scored[:, j] < ProbeCostmapConfig.threshold).mean())

@@ -29,7 +29,7 @@ from .sim.pedestrians import Crowd
 from .sim.planning import resample
 from .sim.robot import Robot, bicycle_step
 from .sim.scenarios import check_scenario, check_split, custom_episode, make_episode
-from .sim.sensors import CostmapSensor
+from .sim.sensors import CostmapSensor, bumper_gaps
 from .sim.world import World
 
 class FrameRate(np.float64):
@@ -237,6 +237,13 @@ class LDPNavEnv(gym.Env):
         if self.episode is None:
             raise RuntimeError("call reset() before render()")
         return render_frame(self)
+
+    def bumper_gaps(self) -> tuple[float, float]:
+        """(behind, ahead) metres from the rear / front bumper to the nearest hit of the last scan
+        inside the footprint's swath (sim.sensors.bumper_gaps), capped at sim.sensors.GAP_CAP."""
+        if self.episode is None:
+            raise RuntimeError("call reset() before bumper_gaps()")
+        return bumper_gaps(self.last_ranges, self.params.robot_length, self.params.robot_width)
 
     def privileged(self) -> "PrivilegedState":
         """Ground truth for experts (never a policy input): the true geometry and the
