@@ -10,6 +10,10 @@ import importlib
 import logging
 import sys
 
+from draccus.utils import DecodingError
+
+from .flags import use_strict_numbers
+
 COMMANDS = {
     "demo": ("ldp_hub.demo", "the main job: data, evaluation and a report on embedded defaults"),
     "generate": ("ldp_hub.generate", "generate the expert dataset (LeRobotDataset v3)"),
@@ -42,7 +46,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"ldp-hub: unknown command {name!r}; valid commands: {sorted(COMMANDS)}", file=sys.stderr)
         return 2
     module = importlib.import_module(COMMANDS[name][0])
-    return int(module.main(rest) or 0)
+    use_strict_numbers()
+    try:
+        return int(module.main(rest) or 0)
+    except DecodingError as err:  # a flag's value of the wrong type: one line, not a traceback
+        print(f"ldp-hub {name}: --{'.'.join(map(str, err.key_path))}: {err.message.strip()}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -18,6 +18,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+import yaml
+
+from .flags import decode_options
 
 
 class BatchController:
@@ -102,11 +105,21 @@ def _parse_overrides(text: str) -> dict:
         if "=" not in item:
             raise ValueError(f"bad override {item!r} in a policy spec; expected key=value")
         k, v = item.split("=", 1)
-        try:
-            out[k.strip()] = ast.literal_eval(v.strip())
-        except (ValueError, SyntaxError):
-            out[k.strip()] = v.strip()
+        out[k.strip()] = _read_value(v.strip())
     return out
+
+
+def _read_value(text: str):
+    """A Python literal (16, 2.0, None, [1, 2]), else the value as a flag reads it (true, null),
+    else the string itself (DDIM)."""
+    try:
+        return ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        pass
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
 
 
 def check_checkpoint_folder(folder: str, known_types: list[str], name: str | None = None) -> None:
@@ -177,9 +190,10 @@ class LeRobotController(BatchController):
                 ) from err
             check_checkpoint_folder(folder, known, name=path)
             raise ValueError(f"cannot load the policy config of {path!r} ({type(err).__name__}: {err})") from err
-        for k, v in overrides.items():
+        for k in overrides:
             if not hasattr(cfg, k):
                 raise ValueError(f"policy {cfg.type!r} has no config field {k!r} (from spec {spec!r})")
+        for k, v in decode_options(type(cfg), overrides, f"in spec {spec!r}").items():
             setattr(cfg, k, v)
         if overrides and hasattr(cfg, "__post_init__"):
             cfg.__post_init__()

@@ -98,6 +98,10 @@ def test_expert_spec_options_reach_the_expert_and_the_table(tmp_path):
         (dict(chunks=4), "--chunks=4 is more than --episodes=3"),
         (dict(policies=["expert:lazy"]), "unknown preference 'lazy'"),
         (dict(policies=["expert:global@radius=0.3"]), r"unknown MPPI option\(s\) \[.radius.\]"),
+        (dict(policies=["expert:global@arrival_radius=near"]), r"arrival_radius='near' \(an MPPI option\): Couldn't parse"),
+        (dict(policies=["ldp_hub/pretrained/ldp@num_candidates=true"]),
+         r"num_candidates=True in spec .*: Couldn't parse 'true' into a number \(int\)"),
+        (dict(policies=["ldp_hub/pretrained/ldp@guidance_scale=[1]"]), r"guidance_scale=\[1\] in spec"),
     ],
 )
 def test_bad_input_is_refused_before_any_episode(tmp_path, kw, message, monkeypatch):

@@ -30,6 +30,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from ..flags import decode_options
 from .base import GLOBAL_SWITCH_DISTANCE, GLOBAL_WAYPOINT, Expert, preference_target
 
 COLLISION_COST = 1e4
@@ -81,7 +82,7 @@ class MPPIExpert(Expert):
         if unknown:
             raise ValueError(f"unknown MPPI option(s) {unknown}; valid: {sorted(cfg.__dict__)}")
         if overrides:
-            cfg = MPPIConfig(**{**cfg.__dict__, **overrides})
+            cfg = MPPIConfig(**{**cfg.__dict__, **decode_options(MPPIConfig, overrides, "(an MPPI option)")})
         self.cfg = cfg
 
     # ------------------------------------------------------------------ episode
