@@ -32,6 +32,7 @@ class LabelGapsConfig:
     root: Path | None = None  # a complete ldp-hub generation root (or a --merge of them)
     scenarios: list[str] = field(default_factory=list)  # default: every scenario in the dataset
     every: int = 1  # replay every n-th episode of the dataset
+    workers: int = 1  # parallel processes, each replaying a contiguous part of the episodes
     output_dir: Path = Path("outputs/label_gaps")
 
     def validate(self) -> None:
@@ -39,6 +40,8 @@ class LabelGapsConfig:
             raise LabelGapsError("--root is required: a dataset written by `ldp-hub generate`")
         if self.every < 1:
             raise LabelGapsError(f"--every must be at least 1, got {self.every}")
+        if self.workers < 1:
+            raise LabelGapsError(f"--workers must be at least 1, got {self.workers}")
 
 
 def read_sidecar(root: Path) -> dict:
@@ -74,47 +77,75 @@ def read_frames(root: Path) -> dict[str, np.ndarray]:
     }
 
 
-def replay_counts(sidecar: dict, frames: dict[str, np.ndarray], scenarios: list[str], every: int
-                  ) -> tuple[dict[str, GapCounts], dict[str, int]]:
-    """GapCounts per scenario over the replayed episodes, and how many were replayed and skipped."""
-    from .recorder import make_env
-
-    envs, counts = {}, {}
-    tally = {"replayed": 0, "skipped_driver": 0}
+def select_episodes(sidecar: dict, frames: dict[str, np.ndarray], scenarios: list[str], every: int
+                    ) -> tuple[list[tuple], int]:
+    """The episodes to replay, as (episode, sim_options, states, actions), in the sidecar's order,
+    and how many were skipped because a --driver drove them."""
     order = np.argsort(frames["episode_index"], kind="stable")  # each episode's rows, in frame order
     ids, firsts, sizes = np.unique(frames["episode_index"][order], return_index=True, return_counts=True)
     rows_of = {int(e): order[f : f + n] for e, f, n in zip(ids, firsts, sizes)}
+    jobs, skipped = [], 0
     for episode in sidecar["episodes"][::every]:
-        scenario = episode["scenario"]
-        if scenario not in scenarios:
+        if episode["scenario"] not in scenarios:
             continue
         options = episode_options(sidecar, episode)
         if options.get("driver"):
-            tally["skipped_driver"] += 1
+            skipped += 1
             continue
-        sim_options = options.get("sim_options", {})
+        rows = rows_of.get(episode["dataset_episode_index"], np.empty(0, dtype=np.int64))
+        jobs.append((episode, options.get("sim_options", {}), frames["state"][rows], frames["action"][rows]))
+    return jobs, skipped
+
+
+def replay(jobs: list[tuple]) -> dict[str, GapCounts]:
+    """GapCounts per scenario over the episodes of `jobs` (select_episodes), each replayed from its
+    seed with its recorded actions and checked against its recorded states."""
+    from .recorder import make_env
+
+    envs, counts = {}, {}
+    for episode, sim_options, states, actions in jobs:
+        scenario = episode["scenario"]
+        name = f"episode {episode['dataset_episode_index']} ({scenario}, seed {episode['env_episode_index']})"
+        if len(states) == 0:
+            raise LabelGapsError(f"{name} is in the sidecar but has no frames in data/")
         key = (scenario, repr(sorted(sim_options.items())))
         if key not in envs:
             envs[key] = make_env(scenario, "train", **sim_options)
         env = envs[key]
         obs, _ = env.reset(seed=int(episode["env_episode_index"]))
-        name = f"episode {episode['dataset_episode_index']} ({scenario}, seed {episode['env_episode_index']})"
-        rows = rows_of.get(episode["dataset_episode_index"], np.empty(0, dtype=np.int64))
         g = counts.setdefault(scenario, GapCounts())
-        for step, row in enumerate(rows):
-            if not np.allclose(obs["agent_pos"], frames["state"][row], atol=STATE_TOLERANCE):
+        for step, (state, action) in enumerate(zip(states, actions)):
+            if not np.allclose(obs["agent_pos"], state, atol=STATE_TOLERANCE):
                 raise LabelGapsError(f"{name} does not replay: its state at step {step} differs from the recorded "
                                      "one; the dataset was made with another simulator version or options")
-            g.add(env.unwrapped, frames["action"][row])
-            obs, _, terminated, truncated, _ = env.step(frames["action"][row])
-            if (terminated or truncated) != (step == len(rows) - 1):
+            g.add(env.unwrapped, action)
+            obs, _, terminated, truncated, _ = env.step(action)
+            if (terminated or truncated) != (step == len(states) - 1):
                 raise LabelGapsError(f"{name} does not replay: the replay ends after {step + 1} steps, the "
-                                     f"recorded episode after {len(rows)}")
-        if len(rows) == 0:
-            raise LabelGapsError(f"{name} is in the sidecar but has no frames in data/")
-        tally["replayed"] += 1
+                                     f"recorded episode after {len(states)}")
     for env in envs.values():
         env.close()
+    return counts
+
+
+def replay_counts(sidecar: dict, frames: dict[str, np.ndarray], scenarios: list[str], every: int, workers: int = 1
+                  ) -> tuple[dict[str, GapCounts], dict[str, int]]:
+    """GapCounts per scenario over the replayed episodes, and how many were replayed and skipped.
+    With `workers` > 1 the episodes are split into that many contiguous parts, replayed in parallel
+    processes; the counts are sums, so the result is the same."""
+    jobs, skipped = select_episodes(sidecar, frames, scenarios, every)
+    tally = {"replayed": len(jobs), "skipped_driver": skipped}
+    parts = [part for part in np.array_split(np.arange(len(jobs)), max(1, min(workers, len(jobs)))) if len(part)]
+    if len(parts) <= 1:
+        return replay(jobs), tally
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    counts: dict[str, GapCounts] = {}
+    with ProcessPoolExecutor(len(parts), mp_context=mp.get_context("forkserver")) as pool:
+        for part_counts in pool.map(replay, [[jobs[i] for i in part] for part in parts]):
+            for scenario, g in part_counts.items():
+                counts[scenario] = counts[scenario].merged(g) if scenario in counts else g
     return counts, tally
 
 
@@ -126,7 +157,7 @@ def run(cfg: LabelGapsConfig) -> dict:
     unknown = sorted(set(scenarios) - set(present))
     if unknown:
         raise LabelGapsError(f"--scenarios: {unknown} not in the dataset, which holds {present}")
-    counts, tally = replay_counts(sidecar, read_frames(cfg.root), scenarios, cfg.every)
+    counts, tally = replay_counts(sidecar, read_frames(cfg.root), scenarios, cfg.every, cfg.workers)
     rows = {f"labels / {s}": counts[s] for s in scenarios if s in counts}
     result = {"root": str(cfg.root), "every": cfg.every, **tally,
               "gap_behaviour": {s: counts[s].as_dict() for s in scenarios if s in counts}}

@@ -48,14 +48,22 @@ def test_the_expert_part_is_replayed_and_counted_the_driven_part_skipped(mixed, 
     assert "2 driven by a --driver skipped" in capsys.readouterr().out
 
 
+def test_parallel_workers_count_the_same(mixed, tmp_path):
+    one = run(LabelGapsConfig(root=mixed, output_dir=tmp_path / "one"))
+    two = run(LabelGapsConfig(root=mixed, workers=2, output_dir=tmp_path / "two"))
+    assert two == one
+    assert (tmp_path / "two" / "gaps.md").read_text() == (tmp_path / "one" / "gaps.md").read_text()
+
+
 def test_an_episode_that_does_not_replay_is_refused(mixed, tmp_path):
     broken = tmp_path / "broken"
     shutil.copytree(mixed, broken)
     sc = sidecar(broken)
     sc["episodes"][0]["env_episode_index"] += 2  # another start than the recorded frames'
     (broken / gen.SIDECAR).write_text(json.dumps(sc))
-    with pytest.raises(LabelGapsError, match=r"episode 0 \(static, seed \d+\) does not replay: its state at step 0"):
-        run(LabelGapsConfig(root=broken, output_dir=tmp_path / "out"))
+    for workers in (1, 2):  # a worker's error reaches the caller as it is
+        with pytest.raises(LabelGapsError, match=r"episode 0 \(static, seed \d+\) does not replay: its state at step 0"):
+            run(LabelGapsConfig(root=broken, workers=workers, output_dir=tmp_path / "out"))
     sc = sidecar(mixed)
     sc["episodes"][0]["dataset_episode_index"] = 99  # a sidecar episode with no frames
     (broken / gen.SIDECAR).write_text(json.dumps(sc))
@@ -78,6 +86,8 @@ def test_bad_flags_and_roots_are_refused(mixed, tmp_path, capsys):
     assert "--scenarios: ['maze'] not in the dataset, which holds ['static']" in capsys.readouterr().err
     assert main([f"--root={mixed}", "--every=0"]) == 2
     assert "--every must be at least 1, got 0" in capsys.readouterr().err
+    assert main([f"--root={mixed}", "--workers=0"]) == 2
+    assert "--workers must be at least 1, got 0" in capsys.readouterr().err
     corrupt = tmp_path / "corrupt"
     shutil.copytree(mixed, corrupt)
     (corrupt / gen.SIDECAR).write_text("{not json")
