@@ -136,7 +136,7 @@ def main(argv: list[str]) -> int:
     for sc in cfg.scenarios:
         check_scenario(sc)
     if cfg.episodes <= 0:
-        raise SystemExit(f"--episodes must be positive, got {cfg.episodes}")
+        raise ValueError(f"--episodes must be positive, got {cfg.episodes}")
     results = {sc: bench_scenario(sc, cfg) for sc in cfg.scenarios}
     table = format_table(results)
     print(table)

@@ -432,10 +432,5 @@ def run(cfg: BenchmarkConfig) -> dict:
 
 
 def main(argv: list[str]) -> int:
-    cfg = draccus.parse(BenchmarkConfig, args=argv)
-    try:
-        run(cfg)
-    except ValueError as err:
-        print(f"ldp-hub benchmark: {err}")
-        return 2
+    run(draccus.parse(BenchmarkConfig, args=argv))  # bad input raises ValueError: `ldp-hub` prints it, exit 2
     return 0

@@ -52,6 +52,9 @@ def main(argv: list[str] | None = None) -> int:
     except DecodingError as err:  # a flag's value of the wrong type: one line, not a traceback
         print(f"ldp-hub {name}: --{'.'.join(map(str, err.key_path))}: {err.message.strip()}", file=sys.stderr)
         return 2
+    except ValueError as err:  # bad input the command refused (an unknown scenario, a bad value)
+        print(f"ldp-hub {name}: {err}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

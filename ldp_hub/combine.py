@@ -198,11 +198,7 @@ def success_table(summary: dict, scenarios: list[str], policies: list[str], name
 
 def main(argv: list[str]) -> int:
     cfg = draccus.parse(CombineConfig, args=argv)
-    try:
-        combine(cfg)
-    except ValueError as err:
-        print(f"ldp-hub combine: {err}")
-        return 2
+    combine(cfg)  # bad input raises ValueError: `ldp-hub` prints it, exit 2
     print((cfg.output_dir / "table.md").read_text())
     print(f"outputs in {cfg.output_dir.resolve()}")
     return 0

@@ -53,7 +53,7 @@ def policies_text(has_ldp: bool, with_candidates: bool) -> str:
 def main(argv: list[str]) -> int:
     cfg = draccus.parse(DemoConfig, args=argv)
     if cfg.episodes <= 0 or cfg.dataset_episodes <= 0:
-        raise SystemExit(f"--episodes and --dataset_episodes must be positive, got {cfg.episodes}, {cfg.dataset_episodes}")
+        raise ValueError(f"--episodes and --dataset_episodes must be positive, got {cfg.episodes}, {cfg.dataset_episodes}")
     start = time.perf_counter()
     out = cfg.output_dir
     out.mkdir(parents=True, exist_ok=True)

@@ -163,8 +163,10 @@ def test_sim_options_reach_every_env_and_the_results(tmp_path):
 
 
 def test_cli_exit_code_on_bad_input(tmp_path, capsys):
-    assert benchmark.main(["--scenarios=[forest]", f"--output_dir={tmp_path}"]) == 2
-    assert "unknown scenario" in capsys.readouterr().out
+    from ldp_hub import cli
+
+    assert cli.main(["benchmark", "--scenarios=[forest]", f"--output_dir={tmp_path}"]) == 2
+    assert "ldp-hub benchmark: unknown scenario" in capsys.readouterr().err
 
 
 @pytest.mark.slow
@@ -264,7 +266,9 @@ def test_combine_recomputes_the_tables_of_separate_runs(tmp_path):
     assert json.loads((tmp_path / "m" / "results.json").read_text())["sim_options"] == {"n_substeps": 1}
     with pytest.raises(ValueError, match="in two runs"):
         combine.combine(combine.CombineConfig(runs=[str(tmp_path / "a"), str(tmp_path / "a")], output_dir=tmp_path / "e"))
-    assert combine.main([f"--runs=[{tmp_path / 'nothing'}]", f"--output_dir={tmp_path / 'f'}"]) == 2
+    from ldp_hub import cli
+
+    assert cli.main(["combine", f"--runs=[{tmp_path / 'nothing'}]", f"--output_dir={tmp_path / 'f'}"]) == 2
 
 
 def test_progress_bar_shows_the_running_rates(tmp_path):

@@ -54,6 +54,22 @@ def test_booleans_are_refused_even_after_draccus_cached_its_decoders():
     assert "refused ('first_slot',)" in proc.stdout
 
 
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["bench-env", "--scenarios=[forest]"], "ldp-hub bench-env: unknown scenario 'forest'"),
+        (["bench-env", "--episodes=0"], "ldp-hub bench-env: --episodes must be positive, got 0"),
+        (["probe-costmap", "--scenarios=[forest]"], "ldp-hub probe-costmap: unknown scenario(s) ['forest']"),
+        (["demo", "--episodes=0"], "ldp-hub demo: --episodes and --dataset_episodes must be positive, got 0"),
+    ],
+)
+def test_bad_input_is_one_line_on_stderr_and_exit_2(tmp_path, capsys, argv, message):
+    assert cli.main([*argv, f"--output{'_dir' if argv[0] == 'demo' else ''}={tmp_path / 'out'}"]) == 2
+    captured = capsys.readouterr()
+    assert message in captured.err and "Traceback" not in captured.err
+    assert not (tmp_path / "out").exists()
+
+
 def test_unknown_command_and_no_command(capsys):
     assert cli.main(["train"]) == 2
     assert "unknown command 'train'" in capsys.readouterr().err
