@@ -101,9 +101,14 @@ def conditioning_weights(model) -> dict[str, float]:
     parts = [name.split("/")[1].rstrip("0123456789") for name in model.conditioning_layout()]
     sums: dict[str, float] = {}
     counts: dict[str, int] = {}
-    for key, weight in model.unet.state_dict().items():
-        if not key.endswith("cond_encoder.1.weight"):
-            continue
+    import torch
+
+    film = [layer for name, block in model.unet.named_modules() if name.endswith("cond_encoder")
+            for layer in block.modules() if isinstance(layer, torch.nn.Linear)]  # lerobot's Mish, Linear
+    if not film:
+        raise ValueError("no FiLM layers (cond_encoder) in the U-Net: not lerobot's DiffusionConditionalUnet1d?")
+    for layer in film:
+        weight = layer.weight.detach()
         cond = weight[:, weight.shape[1] - len(parts) :].abs()  # the diffusion-step embedding comes first
         for column, part in enumerate(parts):
             sums[part] = sums.get(part, 0.0) + float(cond[:, column].sum())
