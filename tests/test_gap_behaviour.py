@@ -11,18 +11,18 @@ from lerobot_env_ldp.sim.sensors import bumper_gaps
 
 from ldp_hub import benchmark
 from ldp_hub.benchmark import BenchmarkConfig
-from ldp_hub.gap_behaviour import GAP_EDGES, GapCounts, gap_bin, markdown
+from ldp_hub.gap_behaviour import GAP_EDGES, STEP_EDGES, GapCounts, gap_bin, markdown, step_bin
 
 
-def fake_env(behind: float | None = None, ahead: float | None = None):
+def fake_env(behind: float | None = None, ahead: float | None = None, steps: int = 0):
     """A 360-beam scan with a hit `behind` m from the rear bumper and `ahead` m from the front
-    one (of a 1.0 x 0.7 m robot); None: nothing within range."""
+    one (of a 1.0 x 0.7 m robot); None: nothing within range. `steps` taken so far."""
     ranges = np.full(360, 10.0)
     if behind is not None:
         ranges[180] = 0.5 + behind
     if ahead is not None:
         ranges[0] = 0.5 + ahead
-    return SimpleNamespace(bumper_gaps=lambda: bumper_gaps(ranges, length=1.0, width=0.7))
+    return SimpleNamespace(bumper_gaps=lambda: bumper_gaps(ranges, length=1.0, width=0.7), steps=steps)
 
 
 def test_gap_bins_close_on_the_left_and_hold_the_capped_gaps_last():
@@ -34,8 +34,8 @@ def test_gap_bins_close_on_the_left_and_hold_the_capped_gaps_last():
 def test_counts_reversing_behind_and_driving_forward_ahead():
     c = GapCounts()
     c.add(fake_env(behind=0.15), np.array([-0.4, 0.0]))  # reversing with 0.15 m behind
-    c.add(fake_env(behind=0.15), np.array([0.02, 0.5]))  # standing: counted, not as moving
-    c.add(fake_env(ahead=0.35), np.array([0.6, 0.0]))  # forward with 0.35 m ahead
+    c.add(fake_env(behind=0.15, steps=1), np.array([0.02, 0.5]))  # standing: counted, not as moving
+    c.add(fake_env(ahead=0.35, steps=40), np.array([0.6, 0.0]))  # forward with 0.35 m ahead
     d = c.as_dict()
     assert d["behind"][1] == {"steps": 2, "reversing": 1, "share": 0.5}
     assert d["behind"][6]["steps"] == 1 and d["behind"][6]["reversing"] == 0  # the open rear of step 3
@@ -44,8 +44,15 @@ def test_counts_reversing_behind_and_driving_forward_ahead():
     both = c.merged(c)
     assert both.as_dict()["behind"][1] == {"steps": 4, "reversing": 2, "share": 0.5}
     assert c.as_dict()["behind"][1]["steps"] == 2  # merged() leaves its inputs alone
+    # by step: the first action reversing, step 1 standing (bin 1-2), step 40 forward (bin 30+)
+    assert [(b["steps"], b["reversing"]) for b in d["by_step"]] == [(1, 1), (1, 0), (0, 0), (0, 0), (1, 0)]
+    assert d["step_edges"] == list(STEP_EDGES) and step_bin(0) == 0 and step_bin(2) == 1 and step_bin(3) == 2
+    assert [b["steps"] for b in both.as_dict()["by_step"]] == [2, 2, 0, 0, 2]
+    assert GapCounts.from_dict(d).as_dict() == d
     table = markdown({"p / static": c})
     assert "| p / static | - (0) | 0.50 (2) |" in table and "driving forward" in table
+    assert "| policy / scenario | 0 | 1-2 | 3-9 | 10-29 | 30+ |" in table
+    assert "| p / static | 1.00 (1) | 0.00 (1) | - (0) | - (0) | 0.00 (1) |" in table
 
 
 @pytest.mark.slow
@@ -61,8 +68,9 @@ def test_a_benchmark_run_counts_every_step_once(tmp_path, policies):
     episodes = [line.split(",") for line in (tmp_path / "episodes.csv").read_text().splitlines()[1:]]
     steps = round(sum(float(r[4]) for r in episodes) / 0.4)
     g = m["gap_behaviour"]
-    for side in ("behind", "ahead"):
+    for side in ("behind", "ahead", "by_step"):
         assert sum(b["steps"] for b in g[side]) == steps
+    assert g["by_step"][0]["steps"] == len(episodes)  # one first action per episode
     assert json.loads((tmp_path / "results.json").read_text())["results"][policies[0]]["static"]["gap_behaviour"] == g
     assert f"| {policies[0]} / static |" in (tmp_path / "gaps.md").read_text()
     assert GapCounts.from_dict(g).as_dict() == g
@@ -89,3 +97,6 @@ def test_combine_sums_the_gap_counts_of_a_row(tmp_path):
     assert "gap_behaviour" not in part["expert:global"]["static"] and not (tmp_path / "ac" / "gaps.md").exists()
     with pytest.raises(ValueError, match="bin edges"):
         GapCounts.from_dict({**a["gap_behaviour"], "gap_edges_m": [0.0, 1.0]})
+    older = {k: v for k, v in a["gap_behaviour"].items() if k not in ("step_edges", "by_step")}
+    with pytest.raises(ValueError, match="an older ldp-hub without the counts by step"):
+        GapCounts.from_dict(older)

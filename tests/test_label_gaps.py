@@ -43,6 +43,10 @@ def test_the_expert_part_is_replayed_and_counted_the_driven_part_skipped(mixed, 
     assert sum(b["steps"] for b in behind) == sum(b["steps"] for b in ahead) == rows.sum()
     assert sum(b["reversing"] for b in behind) == int((v < -MOVING).sum())
     assert sum(b["forward"] for b in ahead) == int((v > MOVING).sum())
+    by_step = result["gap_behaviour"]["static"]["by_step"]
+    first = t["frame_index"].to_numpy()[rows] == 0
+    assert by_step[0] == {"steps": 4, "reversing": int((v[first] < -MOVING).sum()), "share": (v[first] < -MOVING).mean()}
+    assert sum(b["steps"] for b in by_step) == rows.sum()
     assert json.loads((tmp_path / "out" / "label_gaps.json").read_text()) == result
     assert "| labels / static |" in (tmp_path / "out" / "gaps.md").read_text()
     assert "2 driven by a --driver skipped" in capsys.readouterr().out
