@@ -34,7 +34,7 @@ from tqdm import tqdm
 from lerobot_env_ldp import GYM_IDS, SCENARIOS
 from lerobot_env_ldp.sim.scenarios import check_scenario, check_split
 
-from .gap_behaviour import GapCounts
+from .gap_behaviour import MOVING, GapCounts
 from .gap_behaviour import markdown as gap_markdown
 from .metrics import EpisodeResult, markdown_table, outcome_of, plan_medians, plan_ratio_table, spl_terms, summarize
 from .paper import PAPER_NOTE, paper_row
@@ -168,10 +168,20 @@ def merge_chunks(chunks: list[JobResult]) -> JobResult:
 RESULT_KEYS = ("is_success", "is_collision", "is_stuck", "elapsed_time", "path_length", "shortest_path_length")
 
 
+def first_move(env) -> str:
+    """Which way the episode's first action moved the robot (a LDPNavEnv) along its start heading:
+    a start faces a random heading, and backing up there is how most early collisions begin."""
+    (x0, y0), (x1, y1) = env.trajectory[0], env.trajectory[1]
+    yaw = env.episode.start[2]
+    along = (x1 - x0) * np.cos(yaw) + (y1 - y0) * np.sin(yaw)
+    slowest = MOVING * env.params.dt / 2  # m: the move of a standing step is below it
+    return "forward" if along > slowest else "reverse" if along < -slowest else "standing"
+
+
 def _record(scenario, seed, info, env, cfg, results, trajectories, bar) -> None:
     """Store one finished episode and advance the progress bar, which shows the running rates."""
     results.append(EpisodeResult(scenario, int(seed), outcome_of(info), float(info["elapsed_time"]),
-                                 float(info["path_length"]), float(info["shortest_path_length"])))
+                                 float(info["path_length"]), float(info["shortest_path_length"]), first_move(env)))
     if seed == cfg.overlay_seed:
         trajectories[int(seed)] = [tuple(map(float, p)) for p in env.trajectory]
     n = len(results)
@@ -337,10 +347,12 @@ def write_outputs(cfg: BenchmarkConfig, jobs: list[JobResult], wall_s: float) ->
                                   + (f"\n\n{ratio_table}" if ratio_table else "") + f"\n\nTotal wall time {wall_s:.1f} s.\n")
     with open(out / "episodes.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["policy", "scenario", "seed", "outcome", "time_s", "path_length_m", "shortest_path_length_m", "spl"])
+        w.writerow(["policy", "scenario", "seed", "outcome", "time_s", "path_length_m", "shortest_path_length_m", "spl",
+                    "first_move"])
         for j in jobs:
             for r, s in zip(j.results, spl_terms(j.results)):
-                w.writerow([j.policy, r.scenario, r.seed, r.outcome, r.time, r.path_length, r.shortest_path_length, s])
+                w.writerow([j.policy, r.scenario, r.seed, r.outcome, r.time, r.path_length, r.shortest_path_length, s,
+                            r.first_move])
     payload = {"config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()},
                "seeds": list(range(cfg.first_seed, cfg.first_seed + cfg.episodes)),
                "versions": _versions(), "wall_s": wall_s, "results": summary,

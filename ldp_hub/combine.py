@@ -48,7 +48,7 @@ def _load_run(run: Path) -> tuple[dict, dict[tuple[str, str], list[EpisodeResult
         for r in csv.DictReader(f):
             rows.setdefault((r["policy"], r["scenario"]), []).append(EpisodeResult(
                 r["scenario"], int(r["seed"]), r["outcome"], float(r["time_s"]),
-                float(r["path_length_m"]), float(r["shortest_path_length_m"])))
+                float(r["path_length_m"]), float(r["shortest_path_length_m"]), r.get("first_move", "")))
     return meta, rows
 
 

@@ -25,6 +25,7 @@ class EpisodeResult:
     time: float  # seconds
     path_length: float  # travelled, m
     shortest_path_length: float  # l, m
+    first_move: str = ""  # "forward", "reverse" or "standing": the first action along the start heading
 
     def __post_init__(self):
         if self.outcome not in OUTCOMES:

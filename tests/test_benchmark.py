@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 
+import numpy as np
 import pytest
 
 from ldp_hub import benchmark
@@ -276,14 +277,22 @@ def test_progress_bar_shows_the_running_rates(tmp_path):
 
     from tqdm import tqdm
 
+    from types import SimpleNamespace
+
+    def env(first_x: float):  # heading pi/2 (+y): a first move along x is sideways
+        return SimpleNamespace(trajectory=[(1.0, 2.0), (1.0 + first_x, 2.0 - 0.25)],
+                               episode=SimpleNamespace(start=(1.0, 2.0, np.pi / 2)), params=SimpleNamespace(dt=0.4))
+
     bar = tqdm(total=3, file=io.StringIO())
     results, cfg = [], config(tmp_path)
     for outcome in ("is_success", "is_collision", "is_success"):
         info = {k: k == outcome for k in ("is_success", "is_collision", "is_stuck")}
         info.update(elapsed_time=10.0, path_length=5.0, shortest_path_length=4.0)
-        benchmark._record("static", 10 + len(results), info, None, cfg, results, {}, bar)  # not the overlay seed
+        benchmark._record("static", 10 + len(results), info, env(0.1), cfg, results, {}, bar)  # not the overlay seed
     assert bar.n == 3 and bar.postfix == "succ 67% coll 33% stuck 0%"
     assert [r.outcome for r in results] == ["success", "collision", "success"]
+    assert [r.first_move for r in results] == ["reverse"] * 3  # 0.25 m backwards along the heading
+    assert benchmark.first_move(SimpleNamespace(**{**vars(env(0.3)), "trajectory": [(1.0, 2.0), (1.3, 2.005)]})) == "standing"
 
 
 def test_weights_fingerprint_tells_replaced_weights_apart():

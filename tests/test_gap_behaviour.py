@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 from types import SimpleNamespace
 
@@ -71,6 +72,10 @@ def test_a_benchmark_run_counts_every_step_once(tmp_path, policies):
     for side in ("behind", "ahead", "by_step"):
         assert sum(b["steps"] for b in g[side]) == steps
     assert g["by_step"][0]["steps"] == len(episodes)  # one first action per episode
+    with open(tmp_path / "episodes.csv", newline="") as f:
+        moves = [row["first_move"] for row in csv.DictReader(f)]
+    assert set(moves) <= {"forward", "reverse", "standing"}
+    assert moves.count("reverse") == g["by_step"][0]["reversing"]  # the motion agrees with the first action
     assert json.loads((tmp_path / "results.json").read_text())["results"][policies[0]]["static"]["gap_behaviour"] == g
     assert f"| {policies[0]} / static |" in (tmp_path / "gaps.md").read_text()
     assert GapCounts.from_dict(g).as_dict() == g
