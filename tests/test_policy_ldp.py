@@ -575,6 +575,30 @@ def test_warm_start_to_a_wider_conditioning_keeps_the_trained_function(tmp_path,
         torch.testing.assert_close(null_got, null_want)
 
 
+def test_warm_start_to_one_observation_step_computes_the_checkpoint_on_a_repeated_frame(tmp_path):
+    """n_obs_steps 2 -> 1: the new U-Net on the current frame predicts what the old one predicted
+    on that frame given twice (LeRobot's padding at an episode's start)."""
+    from ldp_hub.pretrained.warm_start import WarmStartConfig, warm_start
+
+    old = make_policy()
+    old.save_pretrained(tmp_path / "old")
+    report = warm_start(WarmStartConfig(checkpoint=tmp_path / "old", output=tmp_path / "new", overrides={"n_obs_steps": 1}))
+    assert report["fresh"] == []
+    new = LdpPolicy.from_pretrained(tmp_path / "new")
+    assert new.config.n_obs_steps == 1 and new.model.global_cond_dim * 2 == old.model.global_cond_dim
+    current = {k: v[:, -1:] for k, v in obs_batch(b=3, seed=2).items()}
+    repeated = {k: v.repeat_interleave(2, dim=1) for k, v in current.items()}
+    x, t = torch.randn(3, 8, 2), torch.tensor([3, 50, 99])
+    with torch.no_grad():
+        for model in (old.model, new.model):
+            model.eval()
+        want = old.model.unet(x, t, global_cond=old.model.global_conditioning(repeated))
+        got = new.model.unet(x, t, global_cond=new.model.global_conditioning(current))
+        torch.testing.assert_close(got, want)
+    null = old.model.null_cond.detach().view(2, -1).mean(dim=0)
+    torch.testing.assert_close(new.model.null_cond.detach(), null)
+
+
 def test_conditioning_weights_see_the_zero_columns_of_a_warm_start(tmp_path):
     """A warm-started near field: its FiLM columns start at zero, the trained parts keep theirs."""
     from ldp_hub.pretrained.warm_start import WarmStartConfig, warm_start

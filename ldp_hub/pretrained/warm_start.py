@@ -7,7 +7,10 @@ the null embedding: their trained columns are moved to the new layout and the ne
 columns start at zero, so the warm-started network computes exactly what the checkpoint did
 until training gives the new inputs a weight. A wider costmap feature (costmap_feature_dim) works
 the same way: the encoder's output layer keeps its trained rows, its new rows start at their
-initialisation, and the U-Net's columns for them start at zero.
+initialisation, and the U-Net's columns for them start at zero. Fewer observation steps
+(n_obs_steps: 1 from the original's 2) add the dropped older steps' FiLM columns to those of the
+oldest kept step: the warm-started network computes what the checkpoint did on a history padded
+with copies of that frame, as LeRobot pads an episode's start (the null embedding is approximate).
 
     python -m ldp_hub.pretrained.warm_start --checkpoint=outputs/train/ldp/checkpoints/last/pretrained_model \\
         --output=outputs/train/ldp_grid_init --overrides='{small_cnn_pooling: grid}'
@@ -53,6 +56,7 @@ def warm_start(cfg: WarmStartConfig) -> dict:
     old = trained.state_dict()
     new = policy.state_dict()
     copied = {k: v for k, v in old.items() if k in new and new[k].shape == v.shape and k != "ema_step"}
+    copied.update(_merged_history(old, new, trained.model, policy.model, skip=copied))
     copied.update(_widened_conditioning(old, new, trained.model, policy.model, skip=copied))
     copied.update(_widened_encoder_output(old, new, skip=copied))
     for key in new:  # a checkpoint saved without EMA weights: the EMA starts from the weights
@@ -68,6 +72,36 @@ def warm_start(cfg: WarmStartConfig) -> dict:
     report = {"copied": len(copied), "fresh": fresh}
     print(f"warm start in {cfg.output}: {len(copied)} tensors copied, new: {fresh}")
     return report
+
+
+def _merged_history(old: dict, new: dict, old_model, new_model, skip: dict) -> dict:
+    """With fewer observation steps: new step s takes old step s + dropped's FiLM columns, and the
+    oldest kept step also the dropped steps' (their sum); each kept step's null embedding is the
+    mean of the old steps merged into it. Empty when the step count did not shrink."""
+    import torch
+
+    dropped = old_model.config.n_obs_steps - new_model.config.n_obs_steps
+    if dropped <= 0:
+        return {}
+    old_index = {name: i for i, name in enumerate(old_model.conditioning_layout())}
+    new_layout = new_model.conditioning_layout()
+    merge = torch.zeros(len(new_layout), len(old_index))  # merge[new column, old column]
+    for j, name in enumerate(new_layout):
+        step, part = name.split("/", 1)
+        s = int(step.removeprefix("step"))
+        for source in range(dropped + 1) if s == 0 else [s + dropped]:
+            merge[j, old_index[f"step{source}/{part}"]] = 1.0
+    n_old = len(old_index)
+    out = {}
+    for key, value in old.items():
+        if key in skip or key not in new:
+            continue
+        if key.endswith("null_cond") and value.shape[-1] == n_old:
+            out[key] = (merge @ value) / merge.sum(dim=1)
+        elif key.endswith("cond_encoder.1.weight") and value.shape[-1] > n_old:
+            emb = value.shape[-1] - n_old  # the diffusion-step embedding comes first
+            out[key] = torch.cat([value[:, :emb], value[:, emb:] @ merge.T], dim=-1)
+    return out
 
 
 def _widened_conditioning(old: dict, new: dict, old_model, new_model, skip: dict) -> dict:
