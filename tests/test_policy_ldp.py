@@ -538,6 +538,17 @@ def test_warm_start_copies_matching_weights(tmp_path):
     assert torch.equal(new.model.unet.state_dict()["final_conv.1.weight"], old.model.unet.state_dict()["final_conv.1.weight"])
 
 
+def assert_same_noise_prediction(old: LdpPolicy, old_batch: dict, new: LdpPolicy, new_batch: dict) -> None:
+    """The two U-Nets predict the same noise on the same noisy plans, each conditioned on its batch."""
+    x, t = torch.randn(3, 8, 2), torch.tensor([3, 50, 99])
+    with torch.no_grad():
+        for model in (old.model, new.model):
+            model.eval()
+        want = old.model.unet(x, t, global_cond=old.model.global_conditioning(old_batch))
+        got = new.model.unet(x, t, global_cond=new.model.global_conditioning(new_batch))
+    torch.testing.assert_close(got, want)
+
+
 @pytest.mark.parametrize(
     ("overrides", "added_columns", "new_column"),
     [
@@ -563,13 +574,9 @@ def test_warm_start_to_a_wider_conditioning_keeps_the_trained_function(tmp_path,
     if "costmap_feature_dim" in overrides:  # the new features are not zero: only their weights are
         assert new.model.costmap_encoder.out.weight[old.config.costmap_feature_dim :].abs().sum() > 0
     batch = obs_batch(b=3, seed=1)
-    x, t = torch.randn(3, 8, 2), torch.tensor([3, 50, 99])
+    assert_same_noise_prediction(old, batch, new, batch)
     with torch.no_grad():
-        for model in (old.model, new.model):
-            model.eval()
-        want = old.model.unet(x, t, global_cond=old.model.global_conditioning(batch))
-        got = new.model.unet(x, t, global_cond=new.model.global_conditioning(batch))
-        torch.testing.assert_close(got, want)
+        x, t = torch.randn(3, 8, 2), torch.tensor([3, 50, 99])
         null_got = new.model.unet(x, t, global_cond=new.model.null_conditioning(3))
         null_want = old.model.unet(x, t, global_cond=old.model.null_conditioning(3))
         torch.testing.assert_close(null_got, null_want)
@@ -588,13 +595,7 @@ def test_warm_start_to_one_observation_step_computes_the_checkpoint_on_a_repeate
     assert new.config.n_obs_steps == 1 and new.model.global_cond_dim * 2 == old.model.global_cond_dim
     current = {k: v[:, -1:] for k, v in obs_batch(b=3, seed=2).items()}
     repeated = {k: v.repeat_interleave(2, dim=1) for k, v in current.items()}
-    x, t = torch.randn(3, 8, 2), torch.tensor([3, 50, 99])
-    with torch.no_grad():
-        for model in (old.model, new.model):
-            model.eval()
-        want = old.model.unet(x, t, global_cond=old.model.global_conditioning(repeated))
-        got = new.model.unet(x, t, global_cond=new.model.global_conditioning(current))
-        torch.testing.assert_close(got, want)
+    assert_same_noise_prediction(old, repeated, new, current)
     null = old.model.null_cond.detach().view(2, -1).mean(dim=0)
     torch.testing.assert_close(new.model.null_cond.detach(), null)
 

@@ -56,8 +56,7 @@ def warm_start(cfg: WarmStartConfig) -> dict:
     old = trained.state_dict()
     new = policy.state_dict()
     copied = {k: v for k, v in old.items() if k in new and new[k].shape == v.shape and k != "ema_step"}
-    copied.update(_merged_history(old, new, trained.model, policy.model, skip=copied))
-    copied.update(_widened_conditioning(old, new, trained.model, policy.model, skip=copied))
+    copied.update(_remapped_conditioning(old, new, trained.model, policy.model, skip=copied))
     copied.update(_widened_encoder_output(old, new, skip=copied))
     for key in new:  # a checkpoint saved without EMA weights: the EMA starts from the weights
         twin = key.removeprefix("ema_") if key.startswith("ema_model.") else None
@@ -74,63 +73,36 @@ def warm_start(cfg: WarmStartConfig) -> dict:
     return report
 
 
-def _merged_history(old: dict, new: dict, old_model, new_model, skip: dict) -> dict:
-    """With fewer observation steps: new step s takes old step s + dropped's FiLM columns, and the
-    oldest kept step also the dropped steps' (their sum); each kept step's null embedding is the
-    mean of the old steps merged into it. Empty when the step count did not shrink."""
-    import torch
-
-    dropped = old_model.config.n_obs_steps - new_model.config.n_obs_steps
-    if dropped <= 0:
-        return {}
-    old_index = {name: i for i, name in enumerate(old_model.conditioning_layout())}
-    new_layout = new_model.conditioning_layout()
-    merge = torch.zeros(len(new_layout), len(old_index))  # merge[new column, old column]
-    for j, name in enumerate(new_layout):
-        step, part = name.split("/", 1)
-        s = int(step.removeprefix("step"))
-        for source in range(dropped + 1) if s == 0 else [s + dropped]:
-            merge[j, old_index[f"step{source}/{part}"]] = 1.0
-    n_old = len(old_index)
-    out = {}
-    for key, value in old.items():
-        if key in skip or key not in new:
-            continue
-        if key.endswith("null_cond") and value.shape[-1] == n_old:
-            out[key] = (merge @ value) / merge.sum(dim=1)
-        elif key.endswith("cond_encoder.1.weight") and value.shape[-1] > n_old:
-            emb = value.shape[-1] - n_old  # the diffusion-step embedding comes first
-            out[key] = torch.cat([value[:, :emb], value[:, emb:] @ merge.T], dim=-1)
-    return out
-
-
-def _widened_conditioning(old: dict, new: dict, old_model, new_model, skip: dict) -> dict:
+def _remapped_conditioning(old: dict, new: dict, old_model, new_model, skip: dict) -> dict:
     """The null embedding and the FiLM input weights of `old`, remapped column by column to the
-    conditioning layout of `new_model`; columns of inputs the old model lacked are zero."""
+    conditioning layout of `new_model`. A new column takes the old column of the same name, and
+    inputs the old model lacked start at zero. With fewer observation steps, new step s takes old
+    step s + dropped, and the oldest kept step also the dropped steps' columns: the FiLM weights
+    are summed, the null embedding averaged."""
     import torch
 
     old_layout, new_layout = old_model.conditioning_layout(), new_model.conditioning_layout()
     if old_layout == new_layout:
         return {}
+    dropped = max(0, old_model.config.n_obs_steps - new_model.config.n_obs_steps)
     old_index = {name: i for i, name in enumerate(old_layout)}
-    src = torch.tensor([old_index.get(name, -1) for name in new_layout])
-    keep = src >= 0
-
-    def remap(old_cols, n_new: int):
-        out = old_cols.new_zeros((*old_cols.shape[:-1], n_new))
-        out[..., keep] = old_cols[..., src[keep]]
-        return out
-
+    merge = torch.zeros(len(new_layout), len(old_layout))  # merge[new column, old column]
+    for j, name in enumerate(new_layout):
+        step, part = name.split("/", 1)
+        s = int(step.removeprefix("step"))
+        for source in range(dropped + 1) if s == 0 else [s + dropped]:
+            if (i := old_index.get(f"step{source}/{part}")) is not None:
+                merge[j, i] = 1.0
     n_old, n_new = len(old_layout), len(new_layout)
     out = {}
     for key, value in old.items():
         if key in skip or key not in new:
             continue
         if key.endswith("null_cond") and value.shape[-1] == n_old:
-            out[key] = remap(value, n_new)
-        elif key.endswith("cond_encoder.1.weight") and new[key].shape[-1] - value.shape[-1] == n_new - n_old:
+            out[key] = (merge @ value) / merge.sum(dim=1).clamp(min=1)
+        elif key.endswith("cond_encoder.1.weight") and value.shape[-1] - n_old == new[key].shape[-1] - n_new:
             emb = value.shape[-1] - n_old  # the diffusion-step embedding comes first
-            out[key] = torch.cat([value[:, :emb], remap(value[:, emb:], n_new)], dim=-1)
+            out[key] = torch.cat([value[:, :emb], value[:, emb:] @ merge.T], dim=-1)
     return out
 
 
