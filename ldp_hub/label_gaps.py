@@ -135,14 +135,15 @@ def replay_counts(sidecar: dict, frames: dict[str, np.ndarray], scenarios: list[
     processes; the counts are sums, so the result is the same."""
     jobs, skipped = select_episodes(sidecar, frames, scenarios, every)
     tally = {"replayed": len(jobs), "skipped_driver": skipped}
-    parts = [part for part in np.array_split(np.arange(len(jobs)), max(1, min(workers, len(jobs)))) if len(part)]
-    if len(parts) <= 1:
+    n_parts = min(workers, len(jobs))
+    if n_parts <= 1:
         return replay(jobs), tally
+    parts = np.array_split(np.arange(len(jobs)), n_parts)  # none empty: n_parts <= len(jobs)
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
     counts: dict[str, GapCounts] = {}
-    with ProcessPoolExecutor(len(parts), mp_context=mp.get_context("forkserver")) as pool:
+    with ProcessPoolExecutor(n_parts, mp_context=mp.get_context("forkserver")) as pool:
         for part_counts in pool.map(replay, [[jobs[i] for i in part] for part in parts]):
             for scenario, g in part_counts.items():
                 counts[scenario] = counts[scenario].merged(g) if scenario in counts else g
@@ -172,11 +173,5 @@ def run(cfg: LabelGapsConfig) -> dict:
 
 
 def main(argv: list[str]) -> int:
-    import sys
-
-    try:
-        run(draccus.parse(LabelGapsConfig, args=argv))
-    except LabelGapsError as err:
-        print(f"ldp-hub label-gaps: {err}", file=sys.stderr)
-        return 2
+    run(draccus.parse(LabelGapsConfig, args=argv))  # bad input raises LabelGapsError: `ldp-hub` prints it, exit 2
     return 0

@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 from data_fixtures import make_dataset, read_tables, sidecar
 
+from ldp_hub import cli
 from ldp_hub import generate as gen
 from ldp_hub.gap_behaviour import MOVING
-from ldp_hub.label_gaps import LabelGapsConfig, LabelGapsError, main, run
+from ldp_hub.label_gaps import LabelGapsConfig, LabelGapsError, run
 
 SMALL = {"scenarios": ["static"], "preferences": ["local", "global"], "keep": "all", "sim_options": "{max_steps: 12}"}
 DRIVER = "ldp_hub/pretrained/ldp@sampler=DDIM;num_inference_steps=2;n_action_steps=1"
@@ -82,19 +83,19 @@ def test_an_episode_that_does_not_replay_is_refused(mixed, tmp_path):
 
 
 def test_bad_flags_and_roots_are_refused(mixed, tmp_path, capsys):
-    assert main([]) == 2
+    assert cli.main(["label-gaps"]) == 2
     assert "--root is required" in capsys.readouterr().err
-    assert main([f"--root={tmp_path}"]) == 2
+    assert cli.main(["label-gaps", f"--root={tmp_path}"]) == 2
     assert f"{tmp_path} is not a LeRobot dataset" in capsys.readouterr().err
-    assert main([f"--root={mixed}", "--scenarios=[maze]", f"--output_dir={tmp_path / 'o'}"]) == 2
+    assert cli.main(["label-gaps", f"--root={mixed}", "--scenarios=[maze]", f"--output_dir={tmp_path / 'o'}"]) == 2
     assert "--scenarios: ['maze'] not in the dataset, which holds ['static']" in capsys.readouterr().err
-    assert main([f"--root={mixed}", "--every=0"]) == 2
+    assert cli.main(["label-gaps", f"--root={mixed}", "--every=0"]) == 2
     assert "--every must be at least 1, got 0" in capsys.readouterr().err
-    assert main([f"--root={mixed}", "--workers=0"]) == 2
+    assert cli.main(["label-gaps", f"--root={mixed}", "--workers=0"]) == 2
     assert "--workers must be at least 1, got 0" in capsys.readouterr().err
     corrupt = tmp_path / "corrupt"
     shutil.copytree(mixed, corrupt)
     (corrupt / gen.SIDECAR).write_text("{not json")
-    assert main([f"--root={corrupt}"]) == 2
+    assert cli.main(["label-gaps", f"--root={corrupt}"]) == 2
     assert "is corrupt" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
