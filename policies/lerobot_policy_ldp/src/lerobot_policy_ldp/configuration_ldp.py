@@ -170,6 +170,11 @@ class LdpConfig(PreTrainedConfig):
     # (None: only failing first plans are). It targets the dithering in narrow gaps, where the
     # model's first plans stay clear by barely moving.
     candidate_min_progress: float | None = None
+    # The medoid of several samples (a departure, off by default; the network alone, no costmap
+    # check): with consensus_samples = N > 1, N plans are sampled per observation and the one with
+    # the least summed distance to the others, from the current step on, is executed. It estimates
+    # the distribution's most common plan, where the paper executes one random draw.
+    consensus_samples: int = 1
     control_period: float = 0.4
     robot_length: float = 1.0
     robot_width: float = 0.7
@@ -287,6 +292,13 @@ class LdpConfig(PreTrainedConfig):
             e.append(f"num_candidates={self.num_candidates} must be >= 1 (1: the paper's single sample).")
         if self.num_candidates > 1:
             e.extend(self._candidate_errors())
+        if self.consensus_samples < 1:
+            e.append(f"consensus_samples={self.consensus_samples} must be >= 1 (1: the paper's single sample).")
+        elif self.consensus_samples > 1 and self.num_candidates > 1:
+            e.append(
+                f"consensus_samples={self.consensus_samples} and num_candidates={self.num_candidates}: "
+                "choose the plan by the medoid or by the footprint check, not both."
+            )
         rounds = self.candidate_rounds
         if rounds is not None and (
             not rounds or rounds[-1] != self.num_candidates or rounds[0] < 2

@@ -93,6 +93,8 @@ policy = LdpPolicy.from_pretrained("{{ repo_id or "<this repo>" }}")
 
 def candidates_text(c: LdpConfig) -> str:
     """The card's row on candidate plans."""
+    if c.num_candidates == 1 and c.consensus_samples > 1:
+        return f"off: the medoid of {c.consensus_samples} samples is executed (`consensus_samples`; the paper executes one)"
     if c.num_candidates == 1:
         return "off: the one sample is executed, as in the paper (`num_candidates` > 1 checks several)"
     clear = f"footprint roll-out stays off the costmap's obstacles for {c.candidate_steps} steps"

@@ -411,10 +411,24 @@ class LdpModel(nn.Module):
         cond = self.global_conditioning(batch)
         if c.num_candidates > 1:
             plan = self.sample_candidates(cond, batch[c.costmap_key][:, -1], noise, generator, **kw)
+        elif c.consensus_samples > 1:
+            plan = self.sample_medoid(cond, noise, generator, **kw)
         else:
             plan = self.conditional_sample(cond, noise=noise, generator=generator, **kw)
         start = c.n_obs_steps - 1
         return plan[:, start : start + c.n_action_steps]
+
+    def sample_medoid(self, cond: Tensor, noise=None, generator=None, **kw) -> Tensor:
+        """(B, T, A): per env, the medoid of consensus_samples = N plans (`noise`, if given,
+        (B * N, T, A), an env's N samples adjacent): the plan whose normalised actions from the
+        current step on have the least summed Euclidean distance to the other N - 1."""
+        n, b = self.config.consensus_samples, cond.shape[0]
+        gen = [g for g in generator for _ in range(n)] if isinstance(generator, list) else generator
+        plans = self.conditional_sample(cond.repeat_interleave(n, dim=0), noise=noise, generator=gen, **kw)
+        plans = plans.unflatten(0, (b, n))
+        ahead = plans[:, :, self.config.n_obs_steps - 1 :].flatten(2)  # (B, N, steps * A)
+        medoid = torch.cdist(ahead, ahead).sum(dim=-1).argmin(dim=-1)
+        return plans[torch.arange(b, device=plans.device), medoid]
 
     # ----- candidate plans (num_candidates > 1) -----
     def sample_candidates(self, cond: Tensor, costmap: Tensor, noise=None, generator=None, **kw) -> Tensor:
