@@ -6,10 +6,17 @@ recorded actions (the expert drove, so its labels are the actions that made the 
 replay is checked against the recorded states), and every step is counted by
 ldp_hub.gap_behaviour as the benchmark counts a policy's. Episodes a `--driver` drove are
 skipped: their labels are not the actions that were executed.
+
+With `--policy=SPEC` (a benchmark policy spec) the table also counts the action that policy
+plans at every replayed state, given the replayed history: the policy on the states it was
+trained on, open loop. Where its shares match the labels' but its benchmark rows do not, it
+learnt the data and fails on the states its own driving reaches; where they do not match, it
+did not learn what the labels do there.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,6 +40,10 @@ class LabelGapsConfig:
     scenarios: list[str] = field(default_factory=list)  # default: every scenario in the dataset
     every: int = 1  # replay every n-th episode of the dataset
     workers: int = 1  # parallel processes, each replaying a contiguous part of the episodes
+    # A LeRobot checkpoint spec, as the benchmark's --policies take (`PATH@key=value;...`): also
+    # count the action it plans at every replayed state. Its sampling noise is seeded per episode.
+    policy: str | None = None
+    batch_size: int = 50  # with --policy: episodes replayed in lockstep, planned in one batch
     output_dir: Path = Path("outputs/label_gaps")
 
     def validate(self) -> None:
@@ -42,6 +53,8 @@ class LabelGapsConfig:
             raise LabelGapsError(f"--every must be at least 1, got {self.every}")
         if self.workers < 1:
             raise LabelGapsError(f"--workers must be at least 1, got {self.workers}")
+        if self.batch_size < 1:
+            raise LabelGapsError(f"--batch_size must be at least 1, got {self.batch_size}")
 
 
 def read_sidecar(root: Path) -> dict:
@@ -97,56 +110,103 @@ def select_episodes(sidecar: dict, frames: dict[str, np.ndarray], scenarios: lis
     return jobs, skipped
 
 
-def replay(jobs: list[tuple]) -> dict[str, GapCounts]:
-    """GapCounts per scenario over the episodes of `jobs` (select_episodes), each replayed from its
-    seed with its recorded actions and checked against its recorded states."""
+POLICY_ROWS = "policy on the labels' states"  # the row label prefix of --policy's counts
+
+
+def _planner(spec: str):
+    """The benchmark's controller for a LeRobot checkpoint that plans in batches of episodes."""
+    import torch
+
+    from .controllers import LeRobotController, make_controller
+
+    torch.set_num_threads(1)  # as the benchmark's workers: the counts do not depend on --workers
+    try:
+        controller = make_controller(spec)
+    except ValueError as err:
+        raise LabelGapsError(f"--policy: {err}") from None
+    if not isinstance(controller, LeRobotController) or not controller.streams:
+        raise LabelGapsError(f"--policy must be an LDP checkpoint (folder or Hub id), got {spec!r}")
+    return controller
+
+
+def replay(jobs: list[tuple], policy: str | None = None, batch_size: int = 1
+           ) -> dict[str, dict[str, GapCounts]]:
+    """{"labels": GapCounts per scenario} over the episodes of `jobs` (select_episodes), each
+    replayed from its seed with its recorded actions and checked against its recorded states;
+    with `policy`, also {"policy": ...}: the action it plans at each replayed state. Groups of
+    `batch_size` episodes replay in lockstep, so that the policy plans for them in one batch."""
+    from .benchmark import _stack
     from .recorder import make_env
 
-    envs, counts = {}, {}
-    for episode, sim_options, states, actions in jobs:
-        scenario = episode["scenario"]
-        name = f"episode {episode['dataset_episode_index']} ({scenario}, seed {episode['env_episode_index']})"
-        if len(states) == 0:
-            raise LabelGapsError(f"{name} is in the sidecar but has no frames in data/")
-        key = (scenario, repr(sorted(sim_options.items())))
-        if key not in envs:
-            envs[key] = make_env(scenario, "train", **sim_options)
-        env = envs[key]
-        obs, _ = env.reset(seed=int(episode["env_episode_index"]))
-        g = counts.setdefault(scenario, GapCounts())
-        for step, (state, action) in enumerate(zip(states, actions)):
-            if not np.allclose(obs["agent_pos"], state, atol=STATE_TOLERANCE):
-                raise LabelGapsError(f"{name} does not replay: its state at step {step} differs from the recorded "
-                                     "one; the dataset was made with another simulator version or options")
-            g.add(env.unwrapped, action)
-            obs, _, terminated, truncated, _ = env.step(action)
-            if (terminated or truncated) != (step == len(states) - 1):
-                raise LabelGapsError(f"{name} does not replay: the replay ends after {step + 1} steps, the "
-                                     f"recorded episode after {len(states)}")
-    for env in envs.values():
+    planner = _planner(policy) if policy else None
+    pool: dict[tuple, list] = {}  # envs per (scenario, options), one per slot of a group
+    counts: dict[str, dict[str, GapCounts]] = {"labels": {}, **({"policy": {}} if planner else {})}
+    for first in range(0, len(jobs), batch_size if planner else 1):
+        group = jobs[first : first + (batch_size if planner else 1)]
+        envs, obs, names, used = [], [], [], {}
+        for slot, (episode, sim_options, states, _) in enumerate(group):
+            scenario = episode["scenario"]
+            names.append(f"episode {episode['dataset_episode_index']} ({scenario}, seed {episode['env_episode_index']})")
+            if len(states) == 0:
+                raise LabelGapsError(f"{names[-1]} is in the sidecar but has no frames in data/")
+            key = (scenario, repr(sorted(sim_options.items())))
+            envs_of_key = pool.setdefault(key, [])
+            if used.get(key, 0) == len(envs_of_key):
+                envs_of_key.append(make_env(scenario, "train", **sim_options))
+            envs.append(envs_of_key[used.get(key, 0)])
+            used[key] = used.get(key, 0) + 1
+            obs.append(envs[-1].reset(seed=int(episode["env_episode_index"]))[0])
+            if planner:
+                planner.start_episode(slot, int(episode["env_episode_index"]))
+        active, step = list(range(len(group))), 0
+        while active:
+            planned = None
+            if planner:
+                tasks = [envs[s].unwrapped.task_description for s in active]
+                planned = planner.act_slots(active, _stack([obs[s] for s in active]), tasks)
+            for row, slot in enumerate(active):
+                episode, _, states, actions = group[slot]
+                if not np.allclose(obs[slot]["agent_pos"], states[step], atol=STATE_TOLERANCE):
+                    raise LabelGapsError(f"{names[slot]} does not replay: its state at step {step} differs from the "
+                                         "recorded one; the dataset was made with another simulator version or options")
+                env = envs[slot].unwrapped
+                counts["labels"].setdefault(episode["scenario"], GapCounts()).add(env, actions[step])
+                if planner:
+                    counts["policy"].setdefault(episode["scenario"], GapCounts()).add(env, planned[row])
+                obs[slot], _, terminated, truncated, _ = envs[slot].step(actions[step])
+                if (terminated or truncated) != (step == len(states) - 1):
+                    raise LabelGapsError(f"{names[slot]} does not replay: the replay ends after {step + 1} steps, "
+                                         f"the recorded episode after {len(states)}")
+            step += 1
+            active = [s for s in active if step < len(group[s][2])]
+    for env in (e for envs_of_key in pool.values() for e in envs_of_key):
         env.close()
     return counts
 
 
-def replay_counts(sidecar: dict, frames: dict[str, np.ndarray], scenarios: list[str], every: int, workers: int = 1
-                  ) -> tuple[dict[str, GapCounts], dict[str, int]]:
-    """GapCounts per scenario over the replayed episodes, and how many were replayed and skipped.
+def replay_counts(sidecar: dict, frames: dict[str, np.ndarray], scenarios: list[str], every: int, workers: int = 1,
+                  policy: str | None = None, batch_size: int = 1
+                  ) -> tuple[dict[str, dict[str, GapCounts]], dict[str, int]]:
+    """replay's counts over the selected episodes, and how many were replayed and skipped.
     With `workers` > 1 the episodes are split into that many contiguous parts, replayed in parallel
     processes; the counts are sums, so the result is the same."""
     jobs, skipped = select_episodes(sidecar, frames, scenarios, every)
     tally = {"replayed": len(jobs), "skipped_driver": skipped}
+    replay_part = functools.partial(replay, policy=policy, batch_size=batch_size)
     n_parts = min(workers, len(jobs))
     if n_parts <= 1:
-        return replay(jobs), tally
+        return replay_part(jobs), tally
     parts = np.array_split(np.arange(len(jobs)), n_parts)  # none empty: n_parts <= len(jobs)
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
-    counts: dict[str, GapCounts] = {}
+    counts: dict[str, dict[str, GapCounts]] = {}
     with ProcessPoolExecutor(n_parts, mp_context=mp.get_context("forkserver")) as pool:
-        for part_counts in pool.map(replay, [[jobs[i] for i in part] for part in parts]):
-            for scenario, g in part_counts.items():
-                counts[scenario] = counts[scenario].merged(g) if scenario in counts else g
+        for part_counts in pool.map(replay_part, [[jobs[i] for i in part] for part in parts]):
+            for who, per_scenario in part_counts.items():
+                merged = counts.setdefault(who, {})
+                for scenario, g in per_scenario.items():
+                    merged[scenario] = merged[scenario].merged(g) if scenario in merged else g
     return counts, tally
 
 
@@ -158,10 +218,20 @@ def run(cfg: LabelGapsConfig) -> dict:
     unknown = sorted(set(scenarios) - set(present))
     if unknown:
         raise LabelGapsError(f"--scenarios: {unknown} not in the dataset, which holds {present}")
-    counts, tally = replay_counts(sidecar, read_frames(cfg.root), scenarios, cfg.every, cfg.workers)
-    rows = {f"labels / {s}": counts[s] for s in scenarios if s in counts}
+    counts, tally = replay_counts(sidecar, read_frames(cfg.root), scenarios, cfg.every, cfg.workers,
+                                  cfg.policy, cfg.batch_size)
+    labels, planned = counts["labels"], counts.get("policy", {})
+    rows = {}
+    for s in scenarios:
+        if s in labels:
+            rows[f"labels / {s}"] = labels[s]
+        if s in planned:
+            rows[f"{POLICY_ROWS} / {s}"] = planned[s]
     result = {"root": str(cfg.root), "every": cfg.every, **tally,
-              "gap_behaviour": {s: counts[s].as_dict() for s in scenarios if s in counts}}
+              "gap_behaviour": {s: labels[s].as_dict() for s in scenarios if s in labels}}
+    if cfg.policy:
+        result["policy"] = cfg.policy
+        result["policy_gap_behaviour"] = {s: planned[s].as_dict() for s in scenarios if s in planned}
     cfg.output_dir.mkdir(parents=True, exist_ok=True)
     (cfg.output_dir / "gaps.md").write_text(markdown(rows))
     (cfg.output_dir / "label_gaps.json").write_text(json.dumps(result, indent=2))

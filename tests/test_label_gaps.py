@@ -99,3 +99,55 @@ def test_bad_flags_and_roots_are_refused(mixed, tmp_path, capsys):
     assert cli.main(["label-gaps", f"--root={corrupt}"]) == 2
     assert "is corrupt" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def policy_counts_by_hand(root: Path, spec: str) -> dict:
+    """The gap counts of `spec`'s action at each replayed state of the expert part, one episode
+    at a time through the benchmark's controller."""
+    import torch
+
+    from ldp_hub.benchmark import _stack
+    from ldp_hub.controllers import make_controller
+    from ldp_hub.gap_behaviour import GapCounts
+    from ldp_hub.recorder import make_env
+
+    torch.set_num_threads(1)
+    controller, counts = make_controller(spec), GapCounts()
+    t = read_tables(root, "data")
+    sc = sidecar(root)
+    for episode in (e for e in sc["episodes"] if e["part"] == 0):
+        env = make_env("static", "train", **sc["options"]["parts"][0]["sim_options"])
+        obs, _ = env.reset(seed=episode["env_episode_index"])
+        controller.start_episode(0, episode["env_episode_index"])
+        rows = t["episode_index"].to_numpy() == episode["dataset_episode_index"]
+        for label in np.stack(t["action"].to_numpy(zero_copy_only=False))[rows]:
+            planned = controller.act_slots([0], _stack([obs]), [env.unwrapped.task_description])[0]
+            counts.add(env.unwrapped, planned)
+            obs, *_ = env.step(label)
+        env.close()
+    return counts.as_dict()
+
+
+def test_the_policy_is_counted_at_the_labels_states(mixed, tmp_path):
+    labels_only = run(LabelGapsConfig(root=mixed, output_dir=tmp_path / "labels"))
+    one = run(LabelGapsConfig(root=mixed, policy=DRIVER, batch_size=1, output_dir=tmp_path / "one"))
+    assert one["gap_behaviour"] == labels_only["gap_behaviour"] and one["policy"] == DRIVER
+    planned = one["policy_gap_behaviour"]["static"]
+    assert planned == policy_counts_by_hand(mixed, DRIVER)
+    for side in ("behind", "ahead"):  # the same states, binned alike: only what moves towards the gap differs
+        assert [b["steps"] for b in planned[side]] == [b["steps"] for b in one["gap_behaviour"]["static"][side]]
+    # Planned in lockstep batches and in two processes: each episode's noise is its own.
+    batched = run(LabelGapsConfig(root=mixed, policy=DRIVER, batch_size=3, workers=2, output_dir=tmp_path / "batched"))
+    assert batched == one
+    gaps = (tmp_path / "batched" / "gaps.md").read_text()
+    assert "| labels / static |" in gaps and "| policy on the labels' states / static |" in gaps
+
+
+def test_a_policy_that_cannot_plan_in_batches_is_refused(mixed, tmp_path, capsys):
+    assert cli.main(["label-gaps", f"--root={mixed}", "--policy=expert:global", f"--output_dir={tmp_path / 'o'}"]) == 2
+    assert "--policy must be an LDP checkpoint (folder or Hub id), got 'expert:global'" in capsys.readouterr().err
+    assert cli.main(["label-gaps", f"--root={mixed}", f"--policy={tmp_path / 'nothing'}"]) == 2
+    assert "--policy: unknown policy" in capsys.readouterr().err
+    assert cli.main(["label-gaps", f"--root={mixed}", "--batch_size=0"]) == 2
+    assert "--batch_size must be at least 1, got 0" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
