@@ -209,7 +209,7 @@ class LeRobotController(BatchController):
         self.label = spec
         keys = ("type", "sampler", "noise_scheduler_type", "num_inference_steps", "num_train_timesteps",
                 "guidance_scale", "sample_scale", "n_obs_steps", "horizon", "n_action_steps", "unet_size",
-                "num_candidates", "candidate_check_steps", "candidate_margin")
+                "num_candidates", "candidate_check_steps", "candidate_margin", "consensus_samples")
         self.settings = {k: getattr(cfg, k) for k in keys if hasattr(cfg, k)}
         self.settings["path"] = path
         self.settings["weights_sha256"] = weights_fingerprint(self.policy)

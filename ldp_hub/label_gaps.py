@@ -141,8 +141,9 @@ def replay(jobs: list[tuple], policy: str | None = None, batch_size: int = 1
     planner = _planner(policy) if policy else None
     pool: dict[tuple, list] = {}  # envs per (scenario, options), one per slot of a group
     counts: dict[str, dict[str, GapCounts]] = {"labels": {}, **({"policy": {}} if planner else {})}
-    for first in range(0, len(jobs), batch_size if planner else 1):
-        group = jobs[first : first + (batch_size if planner else 1)]
+    group_size = batch_size if planner else 1
+    for first in range(0, len(jobs), group_size):
+        group = jobs[first : first + group_size]
         envs, obs, names, used = [], [], [], {}
         for slot, (episode, sim_options, states, _) in enumerate(group):
             scenario = episode["scenario"]
@@ -150,11 +151,11 @@ def replay(jobs: list[tuple], policy: str | None = None, batch_size: int = 1
             if len(states) == 0:
                 raise LabelGapsError(f"{names[-1]} is in the sidecar but has no frames in data/")
             key = (scenario, repr(sorted(sim_options.items())))
-            envs_of_key = pool.setdefault(key, [])
-            if used.get(key, 0) == len(envs_of_key):
+            envs_of_key, n = pool.setdefault(key, []), used.get(key, 0)
+            if n == len(envs_of_key):
                 envs_of_key.append(make_env(scenario, "train", **sim_options))
-            envs.append(envs_of_key[used.get(key, 0)])
-            used[key] = used.get(key, 0) + 1
+            envs.append(envs_of_key[n])
+            used[key] = n + 1
             obs.append(envs[-1].reset(seed=int(episode["env_episode_index"]))[0])
             if planner:
                 planner.start_episode(slot, int(episode["env_episode_index"]))

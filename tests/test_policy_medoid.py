@@ -72,3 +72,10 @@ def test_model_card_says_the_medoid_is_executed():
     assert candidates_text(make_config(consensus_samples=8)) == (
         "off: the medoid of 8 samples is executed (`consensus_samples`; the paper executes one)"
     )
+
+
+def test_the_benchmark_records_the_medoid_setting():
+    from ldp_hub.controllers import make_controller
+
+    controller = make_controller("ldp_hub/pretrained/ldp@consensus_samples=3")
+    assert controller.settings["consensus_samples"] == 3 and controller.policy.config.consensus_samples == 3
