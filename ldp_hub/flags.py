@@ -7,12 +7,14 @@ flags, and before a policy spec's overrides are decoded.
 
 from __future__ import annotations
 
+import typing
 from functools import partial
 
 from draccus.parsers import decoding
 from draccus.utils import DecodingError
 
 _NUMBER_DECODERS = {int: decoding.decode_int, float: partial(decoding.decode_from_init, float)}
+_registered = False
 
 
 def _refusing_booleans(kind: type):
@@ -27,7 +29,12 @@ def _refusing_booleans(kind: type):
 
 
 def use_strict_numbers() -> None:
-    """Make draccus refuse booleans for int and float fields (flags, config files, policy overrides)."""
+    """Make draccus refuse booleans for int and float fields (flags, config files, policy overrides).
+    Registers once per process; later calls do nothing."""
+    global _registered
+    if _registered:
+        return
+    _registered = True
     for kind in _NUMBER_DECODERS:
         decoding.decode.register(kind, _refusing_booleans(kind))
     decoding.get_decoding_fn.cache_clear()  # it caches the decoder found for each type
@@ -37,8 +44,6 @@ def decode_options(cls: type, options: dict, where: str) -> dict:
     """`options` for dataclass `cls`, each decoded as its field's declared type as draccus decodes
     a flag (a list for a tuple, an int for a float); a value of another type is refused with a
     ValueError naming the field and `where` it came from. Keys that are not fields pass as given."""
-    import typing
-
     use_strict_numbers()
     hints = typing.get_type_hints(cls)
     out = {}
