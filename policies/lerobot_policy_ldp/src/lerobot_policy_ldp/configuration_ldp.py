@@ -113,6 +113,13 @@ class LdpConfig(PreTrainedConfig):
     near_field_crop: int = 0
     near_field_dim: int = 32
     near_field_hidden: int = 128
+    # Auxiliary gap loss (a departure, off by default: 0 trains on the denoising loss alone, as
+    # the original). With gap_aux_weight = w > 0 a linear head reads the four gaps between the
+    # footprint and the nearest obstacle pixels (behind, ahead, left, right; metres, capped at
+    # 1 m; gap_targets.py) from each frame's costmap feature, and w times its mean squared error
+    # is added to the loss: the feature must then carry what the probes found it lacks, in a form
+    # the U-Net's FiLM layers read. The head is used in training only.
+    gap_aux_weight: float = 0.0
 
     # U-Net (lerobot's DiffusionConditionalUnet1d).
     unet_size: str = "small"  # "small" | "original" | "custom" (then down_dims is required)
@@ -266,6 +273,10 @@ class LdpConfig(PreTrainedConfig):
             )
         if self.near_field_crop and not self.use_costmap:
             e.append(f"near_field_crop={self.near_field_crop} needs use_costmap=true (the crop is the costmap's).")
+        if not (math.isfinite(self.gap_aux_weight) and self.gap_aux_weight >= 0):
+            e.append(f"gap_aux_weight={self.gap_aux_weight} must be a finite number >= 0 (0: off).")
+        if self.gap_aux_weight and not self.use_costmap:
+            e.append(f"gap_aux_weight={self.gap_aux_weight} needs use_costmap=true (the gaps are the costmap's).")
         if self.small_cnn_grid < 1:
             e.append(f"small_cnn_grid={self.small_cnn_grid} must be >= 1.")
         if not self.small_cnn_channels or any(c < 1 for c in self.small_cnn_channels):

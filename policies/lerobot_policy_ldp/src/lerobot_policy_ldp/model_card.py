@@ -38,7 +38,7 @@ and the `lerobot_policy_ldp` plugin (policy type `ldp`).
 | item | value |
 |---|---|
 | conditions | {{ conditions }} |
-| costmap encoder | {{ c.costmap_encoder }} -> {{ c.costmap_feature_dim }}-d feature per frame{% if c.near_field_crop %}, and the central {{ c.near_field_crop }} x {{ c.near_field_crop }} pixels through an MLP -> {{ c.near_field_dim }}-d near-field feature{% endif %} |
+| costmap encoder | {{ c.costmap_encoder }} -> {{ c.costmap_feature_dim }}-d feature per frame{% if c.near_field_crop %}, and the central {{ c.near_field_crop }} x {{ c.near_field_crop }} pixels through an MLP -> {{ c.near_field_dim }}-d near-field feature{% endif %}{% if c.gap_aux_weight %}; trained to carry the footprint's four gaps to the costmap's obstacles (`gap_aux_weight` {{ c.gap_aux_weight }}, a linear head used in training only){% endif %} |
 | U-Net | lerobot DiffusionConditionalUnet1d, down dims {{ down_dims }}, kernel {{ c.kernel_size }}, FiLM |
 | parameters | {{ n_params }} (U-Net {{ n_unet }}) |
 | diffusion | {{ c.num_train_timesteps }} train steps, {{ c.beta_schedule }}, {{ c.prediction_type }} prediction, clip_sample={{ c.clip_sample }} |

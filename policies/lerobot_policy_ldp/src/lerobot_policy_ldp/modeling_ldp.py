@@ -34,6 +34,7 @@ from lerobot.utils.constants import ACTION
 from .candidates import FootprintChecker, choose_candidates
 from .configuration_ldp import LdpConfig
 from .fast_loader import install_fast_loader, install_requested
+from .gap_targets import GAP_SIDES, CostmapGaps
 
 ACTION_IS_PAD = "action_is_pad"
 
@@ -190,6 +191,11 @@ class LdpModel(nn.Module):
                 self.near_field_encoder = NearFieldEncoder(
                     shape, config.near_field_crop, config.near_field_hidden, config.near_field_dim
                 )
+            if config.gap_aux_weight > 0:
+                self.gap_head = nn.Linear(config.costmap_feature_dim, len(GAP_SIDES))
+                self.costmap_gaps = CostmapGaps(
+                    int(shape[-1]), config.costmap_extent, config.robot_length, config.robot_width
+                )
         per_step = sum(width for _, width in self.condition_parts())
         self.cond_dim_per_step = per_step
         self.global_cond_dim = per_step * config.n_obs_steps
@@ -259,12 +265,19 @@ class LdpModel(nn.Module):
     # ----- conditioning -----
     def global_conditioning(self, batch: dict[str, Tensor]) -> Tensor:
         """(B, To * cond_dim_per_step): per step [costmap feature, goal, (motion), path], steps concatenated."""
+        return self._conditioning(batch)[0]
+
+    def _conditioning(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor | None]:
+        """global_conditioning() and the (B, To, costmap_feature_dim) costmap features in it
+        (None without the costmap), which the auxiliary gap loss reads."""
         c = self.config
         parts: list[Tensor] = []
+        costmap_feature = None
         if c.use_costmap:
             img = batch[c.costmap_key]
             b, s = img.shape[:2]
-            parts.append(self._compiled("costmap_encoder")(img.flatten(0, 1)).unflatten(0, (b, s)))
+            costmap_feature = self._compiled("costmap_encoder")(img.flatten(0, 1)).unflatten(0, (b, s))
+            parts.append(costmap_feature)
             if c.near_field_crop:
                 parts.append(self.near_field_encoder(img.flatten(0, 1)).unflatten(0, (b, s)))
         if c.use_goal:
@@ -273,7 +286,7 @@ class LdpModel(nn.Module):
             parts.append(batch[c.state_key][..., c.goal_dim : c.goal_dim + 2])
         if c.use_global_path:
             parts.append(batch[c.path_key])
-        return torch.cat(parts, dim=-1).flatten(start_dim=1)
+        return torch.cat(parts, dim=-1).flatten(start_dim=1), costmap_feature
 
     def condition_parts(self) -> list[tuple[str, int]]:
         """(name, width) of each part of one observation step's conditioning, in the order
@@ -518,9 +531,23 @@ class LdpModel(nn.Module):
         return self.checked_actions(plans)[..., 0].sum(dim=-1) * self.config.control_period
 
     # ----- training -----
+    def gap_loss(self, batch: dict[str, Tensor], costmap_feature: Tensor) -> Tensor:
+        """(B,) the gap head's mean squared error (m^2) over each sample's To frames and 4 sides."""
+        img = batch[self.config.costmap_key]
+        target = self.costmap_gaps(img.flatten(0, 1)).unflatten(0, img.shape[:2])  # (B, To, 4)
+        return F.mse_loss(self.gap_head(costmap_feature), target, reduction="none").mean(dim=(1, 2))
+
     def compute_loss(self, batch: dict[str, Tensor], reduction: str = "mean") -> Tensor:
+        """The training loss: the denoising loss, plus gap_aux_weight times gap_loss() where set."""
+        return self.losses(batch, reduction)["loss"]
+
+    def losses(self, batch: dict[str, Tensor], reduction: str = "mean") -> dict[str, Tensor]:
+        """{"loss": the training loss, "denoise": its denoising part, and with gap_aux_weight
+        "gap_mse": the gap head's error}: per sample (B,) for reduction "none", else means."""
         c = self.config
-        cond = self.global_conditioning(batch)
+        if reduction not in ("mean", "none"):
+            raise ValueError(f"reduction={reduction!r}; expected 'mean' or 'none'")
+        cond, costmap_feature = self._conditioning(batch)
         bsz = cond.shape[0]
         if self.training and c.cond_dropout_prob > 0:
             drop = torch.rand(bsz, device=cond.device) < c.cond_dropout_prob
@@ -537,16 +564,17 @@ class LdpModel(nn.Module):
                 raise KeyError(f"do_mask_loss_for_padding=True needs {ACTION_IS_PAD!r} (B, horizon) in the batch")
             mask = (~batch[ACTION_IS_PAD]).unsqueeze(-1).to(loss.dtype)
             per_sample = (loss * mask).sum(dim=(1, 2)) / (mask.sum(dim=(1, 2)) * loss.shape[-1]).clamp_min(1)
+            mean = (loss * mask).sum() / (mask.sum() * loss.shape[-1]).clamp_min(1)
         else:
             per_sample = loss.mean(dim=(1, 2))
-        if reduction == "none":
-            return per_sample
-        if reduction != "mean":
-            raise ValueError(f"reduction={reduction!r}; expected 'mean' or 'none'")
-        if c.do_mask_loss_for_padding:
-            mask = (~batch[ACTION_IS_PAD]).unsqueeze(-1).to(loss.dtype)
-            return (loss * mask).sum() / (mask.sum() * loss.shape[-1]).clamp_min(1)
-        return loss.mean()
+            mean = loss.mean()
+        out = {"denoise": per_sample if reduction == "none" else mean}
+        out["loss"] = out["denoise"]
+        if c.gap_aux_weight > 0:
+            gap = self.gap_loss(batch, costmap_feature)
+            out["gap_mse"] = gap if reduction == "none" else gap.mean()
+            out["loss"] = out["denoise"] + c.gap_aux_weight * out["gap_mse"]
+        return out
 
 
 def _fmt(shape: tuple) -> str:
@@ -654,8 +682,10 @@ class LdpPolicy(PreTrainedPolicy):
     # ----- training -----
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict | None]:
         self.model.check_batch(batch, with_time=True, need_action=True)
-        loss = self.model.compute_loss(batch, reduction=reduction)
-        return loss, None
+        losses = self.model.losses(batch, reduction=reduction)
+        if "gap_mse" not in losses:  # the denoising loss alone, as before
+            return losses["loss"], None
+        return losses["loss"], {k: float(v.detach().mean()) for k, v in losses.items() if k != "loss"}
 
     # ----- hub -----
     @classmethod
