@@ -199,9 +199,10 @@ def _save_gif(cfg, spec, scenario, seed, frames) -> str:
     return path.name
 
 
-def _stack(items: list):
+def stack_observations(items: list):
+    """One batch of several envs' observations: nested dicts of arrays stacked leaf by leaf."""
     if isinstance(items[0], dict):
-        return {k: _stack([it[k] for it in items]) for k in items[0]}
+        return {k: stack_observations([it[k] for it in items]) for k in items[0]}
     return np.stack(items)
 
 
@@ -278,7 +279,7 @@ def _stream_episodes(controller, spec, scenario, cfg, seeds, results, trajectori
             break
         step += 1
         tasks = [envs[s].unwrapped.task_description for s in active]
-        actions = np.asarray(controller.act_slots(active, _stack([obs[s] for s in active]), tasks), dtype=np.float32)
+        actions = np.asarray(controller.act_slots(active, stack_observations([obs[s] for s in active]), tasks), dtype=np.float32)
         _check_finite(spec, actions)
         for slot, action in zip(active, actions):
             if gaps is not None:

@@ -135,7 +135,7 @@ def replay(jobs: list[tuple], policy: str | None = None, batch_size: int = 1
     replayed from its seed with its recorded actions and checked against its recorded states;
     with `policy`, also {"policy": ...}: the action it plans at each replayed state. Groups of
     `batch_size` episodes replay in lockstep, so that the policy plans for them in one batch."""
-    from .benchmark import _stack
+    from .benchmark import stack_observations
     from .recorder import make_env
 
     planner = _planner(policy) if policy else None
@@ -164,7 +164,7 @@ def replay(jobs: list[tuple], policy: str | None = None, batch_size: int = 1
             planned = None
             if planner:
                 tasks = [envs[s].unwrapped.task_description for s in active]
-                planned = planner.act_slots(active, _stack([obs[s] for s in active]), tasks)
+                planned = planner.act_slots(active, stack_observations([obs[s] for s in active]), tasks)
             for row, slot in enumerate(active):
                 episode, _, states, actions = group[slot]
                 if not np.allclose(obs[slot]["agent_pos"], states[step], atol=STATE_TOLERANCE):
