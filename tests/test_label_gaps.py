@@ -106,7 +106,7 @@ def policy_counts_by_hand(root: Path, spec: str) -> dict:
     at a time through the benchmark's controller."""
     import torch
 
-    from ldp_hub.benchmark import _stack
+    from ldp_hub.benchmark import stack_observations
     from ldp_hub.controllers import make_controller
     from ldp_hub.gap_behaviour import GapCounts
     from ldp_hub.recorder import make_env
@@ -121,7 +121,7 @@ def policy_counts_by_hand(root: Path, spec: str) -> dict:
         controller.start_episode(0, episode["env_episode_index"])
         rows = t["episode_index"].to_numpy() == episode["dataset_episode_index"]
         for label in np.stack(t["action"].to_numpy(zero_copy_only=False))[rows]:
-            planned = controller.act_slots([0], _stack([obs]), [env.unwrapped.task_description])[0]
+            planned = controller.act_slots([0], stack_observations([obs]), [env.unwrapped.task_description])[0]
             counts.add(env.unwrapped, planned)
             obs, *_ = env.step(label)
         env.close()
