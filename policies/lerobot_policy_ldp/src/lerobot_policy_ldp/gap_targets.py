@@ -17,16 +17,20 @@ from the laser, and capped at `cap`.
 from __future__ import annotations
 
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 GAP_SIDES = ("behind", "ahead", "left", "right")
 
 
-class CostmapGaps:
-    """(N, 4) gaps in metres, GAP_SIDES order, of (N, C, H, W) costmaps (channels averaged)."""
+class CostmapGaps(nn.Module):
+    """(N, 4) gaps in metres, GAP_SIDES order, of (N, C, H, W) costmaps (channels averaged).
+
+    The pixels' distances are a non-persistent buffer: they move with the model and stay out of
+    its checkpoint."""
 
     def __init__(self, size: int, extent: float, robot_length: float, robot_width: float,
                  margin: float = 0.1, cap: float = 1.0, obstacle_below: float = 0.2):
+        super().__init__()
         res = extent / size
         centre = (size / 2 - torch.arange(size) - 0.5) * res
         x, y = torch.meshgrid(centre, centre, indexing="ij")  # x forward by row, y left by column
@@ -38,11 +42,10 @@ class CostmapGaps:
             torch.where(along & (y > half_w), y - half_w, cap),  # left
             torch.where(along & (y < -half_w), -half_w - y, cap),  # right
         )
-        self.distance = torch.stack(distances).clamp(max=cap)  # (4, H, W); cap off the swath
+        self.register_buffer("distance", torch.stack(distances).clamp(max=cap), persistent=False)  # (4, H, W)
         self.cap, self.obstacle_below = float(cap), float(obstacle_below)
 
-    def __call__(self, costmap: Tensor) -> Tensor:
+    def forward(self, costmap: Tensor) -> Tensor:
         obstacle = costmap.mean(dim=1) < self.obstacle_below  # (N, H, W)
-        distance = self.distance.to(device=costmap.device, dtype=costmap.dtype)
-        gaps = torch.where(obstacle[:, None], distance, self.cap)  # (N, 4, H, W)
+        gaps = torch.where(obstacle[:, None], self.distance.to(costmap.dtype), self.cap)  # (N, 4, H, W)
         return gaps.flatten(2).amin(dim=-1)
